@@ -9,7 +9,8 @@ setup(
     name=package_name,
     version="0.1.0",
     packages=find_packages(exclude=["test", "tests"]),
-    package_data={package_name: ["models/data/*.yaml", "models/data/*.urdf"]},
+    package_data={package_name: ["models/data/*.yaml", "models/data/*.urdf",
+                                "transport/interfaces/*/msg/*.msg"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),

@@ -1,9 +1,12 @@
 # Per-step diagnostics of one agent controller.
 std_msgs/Header header
 string agent_id
-uint64 step
-float64[] tracking_error    # X~ of (31)/(38)
+uint64 step                 # the step of the AgentState this answers
+float64[] tracking_error    # X~ of (31)/(38): the plant-state part of e, in the error coordinates
 float64 position_error      # Euclidean planar position error [m]
+float64[] reference_state   # X_r of (27)/(28), integrated by the controller
+float64[] error_state       # e~ of (43)/(44), the LPV state the PDC law (69) acts on
+float64[] feedback          # u of (69)
 float64 compute_time_us     # wall time of the control step
 uint32 dropped_inputs       # malformed or stale messages dropped so far
 uint32 missed_deadlines
