@@ -554,7 +554,7 @@ def _cvxpy_model(d: _Data, idx, formulation: str, m_int: float):
 
     n, m = d.n, d.m
     W = cp.Variable((n, n), symmetric=True, name="W")
-    cons = [W >> m_int * np.eye(n)]
+    cons = [W >> max(m_int, getattr(d, "w_min", 0.0)) * np.eye(n)]   # gain bound (N21)
     blocks = []
     Ys = []
     if formulation == "reduced":
@@ -710,7 +710,7 @@ class _StructuredSDP:
         # h
         c0 = d.c0(m_int)
         h = np.zeros(self.K)
-        h[:n * n] = (-m_int * np.eye(n)).ravel()
+        h[:n * n] = (-max(m_int, getattr(d, "w_min", 0.0)) * np.eye(n)).ravel()   # W >= w_min I (N21)
         Kb = np.zeros((Ls, N, N))
         Kb[:, :n, :n] = d.const[self.idx] + c0
         Kb[:, n:, n:] = -np.eye(p)
@@ -1125,7 +1125,8 @@ def synthesize_hinf(A, D, Am, g, Qt, R, dF, deps, rho, solver: str = "auto",
                     *, certify_margin: float | None = None, solver_opts: dict | None = None,
                     fallback: bool = True, escalate: bool = True, find_min_rho: bool = False,
                     rho_hi: float = 1e3, n_init: int = 4, add_per_round: int = 4,
-                    max_rounds: int = 100, blas_threads: int | None = 1, lemma_rows=None) -> LMIResult:
+                    max_rounds: int = 100, blas_threads: int | None = 1, lemma_rows=None,
+                    w_min: float = 0.0) -> LMIResult:
     """Robust H-inf PDC design, Theorem 3 / (76): find W > 0 (and Y_k) with all L blocks < 0.
 
     ``lemma_rows``: None for (76) as printed (the 2I of Lemma 1 with P = I/2); an (n, k) matrix E
@@ -1152,6 +1153,7 @@ def synthesize_hinf(A, D, Am, g, Qt, R, dF, deps, rho, solver: str = "auto",
     the synthesis (None: leave alone).
     """
     d = _prepare("hinf", A, D, Am, g, Qt, R, dF, deps, rho, lemma_rows=lemma_rows)
+    d.w_min = float(w_min)
     kw = dict(solver=solver, formulation=formulation, margin=margin, certify_margin=certify_margin,
               vertex_subset=vertex_subset, cutting_planes=cutting_planes, verbose=verbose,
               progress=progress, solver_opts=solver_opts, fallback=fallback, n_init=n_init,
@@ -1166,7 +1168,8 @@ def synthesize_hinf(A, D, Am, g, Qt, R, dF, deps, rho, solver: str = "auto",
             raise
         try:
             srch = min_feasible_rho(A, D, Am, g, Qt, R, dF, deps, lo=float(rho), hi=rho_hi,
-                                    tol=1e-2, lo_known_infeasible=True, lemma_rows=lemma_rows, **kw)
+                                    tol=1e-2, lo_known_infeasible=True, lemma_rows=lemma_rows,
+                                    w_min=w_min, **kw)
             extra = (f"; smallest feasible rho ~ {srch.rho:.4g} (bisection, infeasible at "
                      f"{srch.rho_infeasible:.4g})")
             exc.min_feasible_rho = srch.rho
@@ -1183,7 +1186,7 @@ def synthesize_h2(A, g, Qt, R, dF, deps, e0, solver: str = "auto",
                   *, certify_margin: float | None = None, solver_opts: dict | None = None,
                   fallback: bool = True, escalate: bool = True, n_init: int = 4,
                   add_per_round: int = 12, max_rounds: int = 100,
-                  blas_threads: int | None = 1, lemma_rows=None) -> LMIResult:
+                  blas_threads: int | None = 1, lemma_rows=None, w_min: float = 0.0) -> LMIResult:
     """H2 PDC design, Remark 5: minimise lambda s.t. (78) and ``[[lambda, e0^T], [e0, W]] >= 0``.
 
     The printed (80) ``[[lambda I, e0^T], [e0, -W]] < 0`` is misprinted (it forces lambda <
@@ -1193,6 +1196,7 @@ def synthesize_h2(A, g, Qt, R, dF, deps, e0, solver: str = "auto",
     on the H2 cost (54).  Other arguments as in :func:`synthesize_hinf`.
     """
     d = _prepare("h2", A, None, None, g, Qt, R, dF, deps, None, e0, lemma_rows=lemma_rows)
+    d.w_min = float(w_min)
     if d.e0 is None:
         raise ValueError("e0 is required")
     res = _synthesize("h2", d, solver=solver, formulation=formulation, margin=margin,

@@ -32,7 +32,7 @@ from .lpv import AgentLPV, SchedulingBox, coupling_bound, estimate_model_error
 FORMAT_VERSION = 1
 TOP_KEYS = ["version", "reference_rate", "rho", "solver", "margin", "coupling", "agents", "tp", "h2", "roster",
             "model_error", "lemma_rows"]
-AGENT_KEYS = ["model", "coupled_agents", "weights", "scheduling", "region"]
+AGENT_KEYS = ["model", "coupled_agents", "weights", "scheduling", "region", "lmi_exclude", "max_gain"]
 
 
 def _log(msg: str) -> None:
@@ -59,6 +59,11 @@ def load_design(path: str | Path) -> dict:
         if kind not in ("leader", "follower"):
             raise ValueError(f"{path}: agents: unknown agent type '{kind}' (leader, follower)")
         acfg.setdefault("region", [])
+        acfg.setdefault("lmi_exclude", [])
+        acfg.setdefault("max_gain", None)
+        mg = acfg["max_gain"]
+        if mg is not None and not (isinstance(mg, (int, float)) and not isinstance(mg, bool) and mg > 0):
+            raise ValueError(f"{path}: agents.{kind}.max_gain: expected a number > 0 (bound on ||K_k||, N21) or null")
         require_keys(acfg, AGENT_KEYS, f"{path}: agents.{kind}")
         n_q1, n_q2, n_r = (4, 2, 2) if kind == "leader" else (12, 3, 12)
         w = acfg["weights"]
@@ -69,6 +74,12 @@ def load_design(path: str | Path) -> dict:
                 raise ValueError(f"{path}: agents.{kind}.weights.{key}: expected {size} finite entries >= 0")
         if np.any(np.asarray(w["R"], float) <= 0):
             raise ValueError(f"{path}: agents.{kind}.weights.R: must be positive definite")
+        n_e = 15 if kind == "leader" else 36
+        ex = acfg.get("lmi_exclude", [])
+        if (not isinstance(ex, list) or not all(isinstance(i, int) and not isinstance(i, bool) for i in ex)
+                or len(set(ex)) != len(ex) or any(not 9 <= i < n_e for i in ex)):
+            raise ValueError(f"{path}: agents.{kind}.lmi_exclude: expected distinct error-state indices in "
+                             f"9..{n_e - 1} (coordinates treated as scheduling parameters, N20)")
     for key in ("rho", "margin", "reference_rate"):
         if not (isinstance(cfg[key], (int, float)) and cfg[key] > 0):
             raise ValueError(f"{path}: {key}: expected a number > 0")
@@ -103,6 +114,7 @@ class AgentDesign:
     Am: np.ndarray         # constant bound, N17
     e0: np.ndarray         # initial error of the H2 objective (79)
     model_hash: str
+    lmi_states: np.ndarray  # error-state coordinates of the LMI state (the rest are parameters, N20)
 
 
 def build_agent(kind: str, cfg: dict) -> AgentDesign:
@@ -149,8 +161,9 @@ def build_agent(kind: str, cfg: dict) -> AgentDesign:
     box = SchedulingBox.from_config(acfg["scheduling"], nominal_e, f"{where}.scheduling")
     extra = [dict(item, points=2) for item in acfg["region"]]
     region = SchedulingBox.from_config(list(acfg["scheduling"]) + extra, nominal_e, f"{where}.region")
+    keep = np.array([i for i in range(es.n) if i not in set(acfg.get("lmi_exclude", []))], dtype=int)
     return AgentDesign(kind, es, true, AgentLPV(es, coupling_gain=gain), box, region, Qt,
-                       np.diag(np.asarray(w["R"], float)), D, Am, e0, model_hash)
+                       np.diag(np.asarray(w["R"], float)), D, Am, e0, model_hash, keep)
 
 
 # ----------------------------------------------------------------------------- the pipeline
@@ -185,22 +198,37 @@ def design_agent(agent: AgentDesign, cfg: dict, kinds=("hinf", "h2"), rng=None, 
         n = agent.error_system.n
         dF, deps = np.zeros((n, n)), 0.0
         progress(f"{agent.kind}: model_error: zero -> nominal design (Delta F = 0, Delta eps = 0)")
-    g = agent.error_system.input_matrix()
-    D = np.broadcast_to(agent.D, (L,) + agent.D.shape)
-    Am = np.broadcast_to(agent.Am, (L,) + agent.Am.shape)
+    # restrict to the LMI state (N20): excluded coordinates only schedule the vertex matrices
+    keep, n_full = agent.lmi_states, agent.error_system.n
+    ix = np.ix_(keep, keep)
+    if keep.size < n_full:
+        progress(f"{agent.kind}: LMI state = {keep.size} of {n_full} error coordinates "
+                 f"(excluded {sorted(set(range(n_full)) - set(keep.tolist()))}: scheduling parameters)")
+    A = np.ascontiguousarray(A[:, keep][:, :, keep])
+    dF = dF[ix]
+    g = agent.error_system.input_matrix()[keep]
+    Qt, e0 = agent.Qt[ix], agent.e0[keep]
+    D_c, Am_c = agent.D[keep], agent.Am[keep]
+    D = np.broadcast_to(D_c, (L,) + D_c.shape)
+    Am = np.broadcast_to(Am_c, (L,) + Am_c.shape)
     rho = float(cfg["rho"])
     E = g if cfg["lemma_rows"] == "matched" else None
+    # ||K_k|| = ||Rt^-1 g^T W^-1|| <= ||R^-1|| / lambda_min(W): W >= w_min I bounds the gain (N21)
+    mg = cfg["agents"][agent.kind].get("max_gain")
+    w_min = 0.0 if mg is None else float(1.0 / (np.min(np.diag(agent.R)) * float(mg)))
+    if w_min:
+        progress(f"{agent.kind}: gain bound ||K|| <= {float(mg):g} -> W >= {w_min:.4g} I")
     out = {}
     for kind in kinds:
         t1 = time.perf_counter()
         progress(f"{agent.kind}: solving the {'H-infinity (76)' if kind == 'hinf' else 'H2 (78)-(80)'} LMIs "
                  f"with {cfg['solver']} ...")
         if kind == "hinf":
-            res = lmi.synthesize_hinf(A, D, Am, g, agent.Qt, agent.R, dF, deps, rho, solver=cfg["solver"],
-                                      margin=float(cfg["margin"]), lemma_rows=E)
+            res = lmi.synthesize_hinf(A, D, Am, g, Qt, agent.R, dF, deps, rho, solver=cfg["solver"],
+                                      margin=float(cfg["margin"]), lemma_rows=E, w_min=w_min)
         else:
-            res = lmi.synthesize_h2(A, g, agent.Qt, agent.R, dF, deps, agent.e0, solver=cfg["solver"],
-                                    margin=float(cfg["margin"]), lemma_rows=E)
+            res = lmi.synthesize_h2(A, g, Qt, agent.R, dF, deps, e0, solver=cfg["solver"],
+                                    margin=float(cfg["margin"]), lemma_rows=E, w_min=w_min)
         t_lmi = time.perf_counter() - t1
         cert = res.certificate
         progress(f"{agent.kind}: {kind} certified with {res.solver}: max vertex eigenvalue "
@@ -208,11 +236,12 @@ def design_agent(agent: AgentDesign, cfg: dict, kinds=("hinf", "h2"), rng=None, 
         arrays = {
             "format_version": np.array(FORMAT_VERSION), "agent_type": np.array(agent.kind),
             "design_kind": np.array(kind), "model_hash": np.array(agent.model_hash),
-            "K": res.K, "Y": res.Y, "W": res.W, "rho": np.array(rho if kind == "hinf" else np.inf),
-            "vertices_A": A, "D": agent.D, "Am": agent.Am, "g": g, "Qt": agent.Qt, "R": agent.R,
+            "K": _expand_gains(res.K, keep, n_full), "Y": res.Y, "W": res.W,
+            "lmi_states": keep, "w_min": np.array(w_min), "rho": np.array(rho if kind == "hinf" else np.inf),
+            "vertices_A": A, "D": D_c, "Am": Am_c, "g": g, "Qt": Qt, "R": agent.R,
             "delta_F": dF, "delta_eps": np.array(deps), "margin": np.array(float(cfg["margin"])),
             "lemma_rows": np.eye(g.shape[0]) if E is None else E,
-            "e0": agent.e0, "lambda_h2": np.array(res.lambda_ if kind == "h2" and res.lambda_ is not None else np.nan),
+            "e0": e0, "lambda_h2": np.array(res.lambda_ if kind == "h2" and res.lambda_ is not None else np.nan),
             "cert_max_eig": np.asarray(cert.max_eig), "cert_min_eig_W": np.array(cert.min_eig_W),
             "sched_indices": box.indices, "sched_minus": box.minus, "sched_names": np.array(box.names),
             "approx_error_max": np.array(err["max"]), "approx_error_mean": np.array(err["mean"]),
@@ -224,6 +253,13 @@ def design_agent(agent: AgentDesign, cfg: dict, kinds=("hinf", "h2"), rng=None, 
         }
         arrays.update({f"tp_{k}": v for k, v in tp.to_arrays().items()})
         out[kind] = arrays
+    return out
+
+
+def _expand_gains(K: np.ndarray, keep: np.ndarray, n: int) -> np.ndarray:
+    """K_k on the LMI state -> K_k on the whole error state (zero columns for parameters, N20)."""
+    out = np.zeros(K.shape[:2] + (n,))
+    out[:, :, keep] = K
     return out
 
 
@@ -341,6 +377,10 @@ def verify_artifact(path: str | Path) -> dict:
             blk = lmi.h2_lmi_blocks(W, Y[k], A[k], a["g"], a["Qt"], Rt, a["delta_F"], E)
         max_eig.append(float(np.linalg.eigvalsh(0.5 * (blk + blk.T)).max()))
     min_w = float(np.linalg.eigvalsh(0.5 * (W + W.T)).min())
-    gains_ok = all(np.allclose(a["K"][k], Y[k] @ np.linalg.inv(W), rtol=1e-6, atol=1e-9) for k in range(L))
+    keep = a["lmi_states"] if "lmi_states" in a else np.arange(W.shape[0])
+    K = a["K"]
+    others = np.setdiff1d(np.arange(K.shape[2]), keep)
+    gains_ok = (all(np.allclose(K[k][:, keep], Y[k] @ np.linalg.inv(W), rtol=1e-6, atol=1e-9) for k in range(L))
+                and not np.any(K[:, :, others]))
     return {"kind": kind, "agent_type": str(a["agent_type"]), "max_eig": max_eig, "min_eig_W": min_w,
             "gains_match": gains_ok, "ok": bool(max(max_eig) < 0 and min_w > 0 and gains_ok)}
