@@ -7,9 +7,9 @@ from pathlib import Path
 import pytest
 
 BIN = Path(sys.executable).parent
-SUBCOMMANDS = ["demo", "design", "verify-gains", "launch", "replay", "report", "export-urdf"]
-UNFINISHED = ["launch", "replay", "report"]
+SUBCOMMANDS = ["demo", "model-demo", "design", "verify-gains", "launch", "replay", "report", "export-urdf"]
 NODES = ["agent_controller", "leader_reference", "plant_simulator", "recorder", "replay"]
+RUNTIME_NODES = ["agent_controller", "leader_reference", "plant_simulator"]
 
 
 def run(*args, timeout=120):
@@ -23,21 +23,28 @@ def test_help_lists_every_subcommand_and_node():
         assert name in res.stdout
 
 
-@pytest.mark.parametrize("sub", UNFINISHED)
-def test_unfinished_subcommands_say_so_and_fail(sub):
-    res = run("hybrid-team", sub)
-    assert res.returncode == 3
-    assert "not implemented yet" in res.stderr
-
-
-@pytest.mark.parametrize("node", NODES)
-def test_node_executables_exist(node):
+@pytest.mark.parametrize("node", RUNTIME_NODES)
+def test_node_executables_refuse_to_run_without_a_scenario(node):
     res = run(node)
-    assert res.returncode == 3 and "not implemented yet" in res.stderr
+    assert res.returncode == 2 and "need a scenario" in res.stderr
 
 
-def test_demo_runs_the_model_demo(tmp_path):
-    res = run("hybrid-team", "demo", "--duration", "3", "--out", str(tmp_path))
+@pytest.mark.parametrize("node,needs", [("recorder", "no output file"), ("replay", "required: bag")])
+def test_recording_executables_say_what_is_missing(node, needs):
+    res = run(node)
+    assert res.returncode == 2 and needs in res.stderr
+
+
+def test_launch_refuses_a_bad_scenario_before_starting(tmp_path):
+    bad = tmp_path / "s.yaml"
+    bad.write_text("version: 1\nduration: 5\ngains: {dir: design/gains, kind: hinf}\nformation: {}\nspeed: 3\n")
+    res = run("hybrid-team", "launch", str(bad))
+    assert res.returncode == 2 and str(bad) in res.stderr and "unknown key 'speed'" in res.stderr
+    assert "processes started" not in res.stdout
+
+
+def test_model_demo(tmp_path):
+    res = run("hybrid-team", "model-demo", "--duration", "3", "--out", str(tmp_path))
     assert res.returncode == 0, res.stderr
     summary = json.loads((tmp_path / "model_demo.json").read_text())
     # nominal plant: computed torque (13)/(22) tracks exactly (integration error only)

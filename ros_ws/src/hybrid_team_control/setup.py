@@ -16,6 +16,7 @@ setup(
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/urdf", glob("hybrid_team_control/models/data/*.urdf")),
         ("share/" + package_name + "/launch", glob("launch/*.py")),
+        ("share/" + package_name + "/scenarios", glob("scenarios/*.yaml")),
     ],
     install_requires=["setuptools", "numpy", "scipy", "PyYAML", "pin"],
     zip_safe=False,

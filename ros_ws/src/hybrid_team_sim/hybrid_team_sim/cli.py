@@ -1,7 +1,6 @@
 """`hybrid-team`: the one user-facing command.
 
-Subcommands that belong to later issues are listed, say that they are not implemented yet and
-exit with status 3, so scripts can tell "unfinished" from success.
+Subcommands that run a node set or read a bag delegate to their modules' `main(argv)`.
 """
 from __future__ import annotations
 
@@ -10,7 +9,6 @@ import json
 import sys
 from pathlib import Path
 
-from .unfinished import unfinished
 
 NODE_EXECUTABLES = """node executables (ros2 run <package> <executable>, or directly from the venv):
   hybrid_team_control  agent_controller   one per agent: PDC law (69) + computed torque (46)-(51)
@@ -21,13 +19,12 @@ NODE_EXECUTABLES = """node executables (ros2 run <package> <executable>, or dire
 """
 
 
-def _cmd_demo(args) -> int:
+def _cmd_model_demo(args) -> int:
     from . import model_demo
-    print("[demo] the distributed paper scenario is not available yet (issues 4 and 6);"
-          " running the model demo: computed-torque feed-forward on nominal vs true plants.")
+    print("[model-demo] computed-torque feed-forward on nominal vs true plants (no feedback, no DDS)")
     summary = model_demo.run(args.out, duration=args.duration, plot=not args.no_plot)
     print(json.dumps(summary, indent=2))
-    print(f"[demo] wrote {Path(args.out) / 'model_demo.json'}")
+    print(f"[model-demo] wrote {Path(args.out) / 'model_demo.json'}")
     return 0
 
 
@@ -63,10 +60,9 @@ def _cmd_export_urdf(args) -> int:
     return 0
 
 
-def _unfinished(what: str):
-    def run(args) -> int:
-        return unfinished(f"hybrid-team {args.command}", what)
-    return run
+def _module_main(module: str, argv: list) -> int:
+    import importlib
+    return importlib.import_module(module).main(argv)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -77,15 +73,15 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=NODE_EXECUTABLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
-    p = sub.add_parser("demo", help="the main job: the paper's scenario over DDS, MCAP + report "
-                                    "(now: the model demo)")
-    p.add_argument("--controller", choices=["hinf", "h2", "both"], default="both",
-                   help="which gains to run (used once the scenario exists)")
+    p = sub.add_parser("demo", help="the main job: the paper's scenario over DDS (H-inf and H2), MCAP + metrics + report",
+                       add_help=False)
+    p.add_argument("args", nargs=argparse.REMAINDER)
+    p.set_defaults(run=lambda a: _module_main("hybrid_team_sim.demo", a.args))
+    p = sub.add_parser("model-demo", help="the plant models under computed-torque feed-forward (no DDS)")
     p.add_argument("--duration", type=float, default=10.0, help="simulated seconds [10]")
-    p.add_argument("--scenario", default=None, help="scenario YAML (default: the shipped paper scenario)")
-    p.add_argument("--out", default="out/demo", help="output directory [out/demo]")
+    p.add_argument("--out", default="out/model_demo", help="output directory [out/model_demo]")
     p.add_argument("--no-plot", action="store_true", help="skip the figures")
-    p.set_defaults(run=_cmd_demo)
+    p.set_defaults(run=_cmd_model_demo)
 
     p = sub.add_parser("design", help="offline TP-model transformation + LMI synthesis -> design/gains")
     p.add_argument("config", nargs="?", default="design/paper.yaml", help="design YAML [design/paper.yaml]")
@@ -97,16 +93,17 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("verify-gains", help="re-evaluate stored LMI certificates from the stored arrays")
     p.add_argument("files", nargs="+", metavar="FILE")
     p.set_defaults(run=_cmd_verify_gains)
-    p = sub.add_parser("launch", help="start the node set of a scenario YAML as processes "
-                                      "(not implemented yet)")
-    p.add_argument("scenario", nargs="?")
-    p.set_defaults(run=_unfinished("issue 4: distributed closed loop"))
-    p = sub.add_parser("replay", help="republish a recorded MCAP on its topics (not implemented yet)")
-    p.add_argument("bag", nargs="?")
-    p.set_defaults(run=_unfinished("issue 5: replay"))
-    p = sub.add_parser("report", help="metrics and figures from a recorded MCAP (not implemented yet)")
-    p.add_argument("bag", nargs="?")
-    p.set_defaults(run=_unfinished("issue 6: metrics and figures"))
+    p = sub.add_parser("launch", help="run a scenario's node set as processes over DDS (--record OUT.mcap)",
+                       add_help=False)
+    p.add_argument("args", nargs=argparse.REMAINDER)
+    p.set_defaults(run=lambda a: _module_main("hybrid_team_sim.launcher", a.args))
+    p = sub.add_parser("replay", help="republish a recorded MCAP on its topics at recorded timing (like ros2 bag play)",
+                       add_help=False)
+    p.add_argument("args", nargs=argparse.REMAINDER)
+    p.set_defaults(run=lambda a: _module_main("hybrid_team_sim.nodes.replay", a.args))
+    p = sub.add_parser("report", help="metrics JSON, figures and report.md from recorded MCAP(s)", add_help=False)
+    p.add_argument("args", nargs=argparse.REMAINDER)
+    p.set_defaults(run=lambda a: _module_main("hybrid_team_sim.report.report", a.args))
 
     p = sub.add_parser("export-urdf", help="write the biped URDF built from the Table 2 parameters")
     p.add_argument("output", help="path of the .urdf to write")

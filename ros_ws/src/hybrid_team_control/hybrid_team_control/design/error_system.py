@@ -206,12 +206,16 @@ class FollowerErrorSystem:
     n = N_EJ
     n_u = 12
 
-    def __init__(self, model: Biped | None = None, A_r=None, B_r=None, n_other: int = 0):
+    def __init__(self, model: Biped | None = None, A_r=None, B_r=None, n_other: int = 0, gait=None):
         self.model = model if model is not None else Biped()
         A0, B0 = default_reference_matrices()
         self.A_r = A0 if A_r is None else np.asarray(A_r, float)
         self.B_r = B0 if B_r is None else np.asarray(B_r, float)
         self.n_other = n_other            # followers coupled with this one, N_i - 1
+        # optional locomotion layer (design/gait.py, N22): with a gait and a time t, V_hd and dV_hd
+        # come from the gait; without (default) from G^dagger Xdot_d as below
+        self.gait = gait
+        self._gait_cache = None
         self.g = np.zeros((N_EJ, 12))
         self.g[24:36] = np.eye(12)
         self.S5_inv = np.linalg.inv(S5)
@@ -246,13 +250,20 @@ class FollowerErrorSystem:
         return np.concatenate([self.S5_inv @ e[9:21] + self.q_star, XR, e[24:36]])
 
     # ---------------------------------------------------------------- desired hybrid velocity
-    def desired_hybrid_velocity(self, e):
-        """(V_hd, dV_hd/dt) along the nominal motion (51), at the current state."""
+    def desired_hybrid_velocity(self, e, t=None):
+        """(V_hd, dV_hd/dt) along the nominal motion (51), at the current state.
+
+        With a gait (self.gait) and the time t: the gait's stepping V_hd(t, q, phi_R, X_r) (N22)."""
         e = as_vector("e_j", e, N_EJ)
         m = self.model
         X = self.plant_state(e)
         q, phi, Vh = X[:12], X[14], X[15:27]
         X_r = e[:9]
+        if self.gait is not None and t is not None:
+            key = (id(self.gait), float(t), e.tobytes())
+            if self._gait_cache is None or self._gait_cache[0] != key:   # one control step: 1 evaluation
+                self._gait_cache = (key, self.gait.desired_hybrid_velocity(t, q, phi, Vh, X_r))
+            return tuple(a.copy() for a in self._gait_cache[1])
         xd_dot, xd_ddot = X_r[3:6], X_r[6:9]
         Gd = m.locomotion_right_inverse(phi, q)
         Vleg_d = Gd @ xd_dot
@@ -272,15 +283,32 @@ class FollowerErrorSystem:
         Vhd_dot = np.concatenate([Vleg_d_dot, RED_FROM_TASK @ qt_ddot_d])
         return Vhd, Vhd_dot
 
+    def feedback_state(self, e, t=None) -> np.ndarray:
+        """The state the PDC law (69) is evaluated on: e itself, or with a gait (and t) e with its
+        V_h block replaced by the hybrid-velocity tracking error V_h - V_hd (N22).
+
+        Under the control split dV_h/dt = dV_hd/dt + u, so d/dt (V_h - V_hd) = u: the designed input
+        channel g~_o = [0; I].  The gait's V_hd satisfies G V_leg,d = Xdot_d exactly, so
+        dXR~/dt = T_R G (V_leg - V_leg,d) + frame rotation: the designed (XR~, V_h) block at V_leg = 0,
+        with the reference motion removed from it.  Fed with V_h itself, K (about -25..-54 1/s on
+        V_leg) would pull the legs back to rest against the gait's swing motion (measured: the
+        stepping collapses and J_b turns singular within 5 s)."""
+        e = as_vector("e_j", e, N_EJ)
+        if self.gait is None or t is None:
+            return e
+        out = e.copy()
+        out[24:36] -= self.desired_hybrid_velocity(e, t)[0]
+        return out
+
     # ---------------------------------------------------------------- control split (47), (50)-(51)
-    def torque(self, e, u) -> np.ndarray:
-        """U_j = ID_R(dV_hd, V_h, q) (50) + M_R J_E u (51)."""
+    def torque(self, e, u, t=None) -> np.ndarray:
+        """U_j = ID_R(dV_hd, V_h, q) (50) + M_R J_E u (51); dV_hd from the gait when set and t given."""
         e = as_vector("e_j", e, N_EJ)
         u = as_vector("u_j", u, 12)
         m = self.model
         X = self.plant_state(e)
         q, Vh = X[:12], X[15:27]
-        _, Vhd_dot = self.desired_hybrid_velocity(e)
+        _, Vhd_dot = self.desired_hybrid_velocity(e, t)
         # ID_R is linear in the acceleration: tau_inv + tau_fb = ID_R(dV_hd + u)
         return m.inverse_dynamics(Vhd_dot + u, Vh, q)
 

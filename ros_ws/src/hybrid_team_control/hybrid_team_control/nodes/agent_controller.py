@@ -1,10 +1,134 @@
-"""agent_controller node (one per agent): PDC law (69) + computed-torque feed-forward (46)-(51)."""
+"""`ros2 run hybrid_team_control agent_controller` — one agent's controller (or several, composed
+in one process with --agents a,b,c). Thin shell around runtime.controller.AgentController.
+
+Subscribes /<agent>/state and /formation/reference; publishes /<agent>/command and
+/<agent>/diagnostics. Parameters: scenario (file), agent_id or agents (comma list), gain_kind.
+"""
+from __future__ import annotations
+
+import argparse
+import signal
 import sys
+import time
+
+from ..runtime.controller import AgentController
+from ..runtime.messages import (REFERENCE_QOS, T_COMMAND, T_DIAG, T_REF, T_STATE, Factory, finite_time, vec)
+from ..runtime.scenario import ScenarioError, load_scenario
+from ..transport import qos
+from ..transport.node import create_node
+
+
+class ControllerHost:
+    """The agent controllers of one process and their topics."""
+
+    def __init__(self, node, scenario, agent_ids, gain_kind, pending_timeout):
+        self.node, self.f = node, Factory(node)
+        self.pending_timeout = pending_timeout
+        self.ctrl, self.pub_cmd, self.pub_diag, self.subs, self.pending = {}, {}, {}, [], {}
+        for aid in agent_ids:
+            spec = scenario.agent(aid)
+            c = AgentController.create(aid, spec.role, spec.gains[gain_kind], scenario.control_period,
+                                       reference_rate=10.0)
+            self.ctrl[aid] = c
+            self.pub_cmd[aid] = node.create_publisher(T_COMMAND, f"/{aid}/command", qos.STATE)
+            self.pub_diag[aid] = node.create_publisher(T_DIAG, f"/{aid}/diagnostics", qos.STATE)
+            self.subs.append(node.create_subscription(T_STATE, f"/{aid}/state",
+                                                      lambda m, a=aid: self.on_state(a, m), qos.STATE))
+        self.ref_sub = node.create_subscription(T_REF, "/formation/reference", self.on_reference, REFERENCE_QOS)
+
+    def matched(self) -> bool:
+        return (self.ref_sub.matched_count() >= 1 and all(s.matched_count() >= 1 for s in self.subs)
+                and all(p.matched_count() >= 1 for p in self.pub_cmd.values()))
+
+    def on_reference(self, msg) -> None:
+        try:
+            t = finite_time(msg.header.stamp)
+            offsets = {o.agent_id: vec(o.offset) for o in msg.offsets if o.agent_id in self.ctrl}
+            r01 = vec(msg.r01)
+        except (ValueError, TypeError, AttributeError) as exc:
+            for c in self.ctrl.values():
+                c.drop(f"reference: {exc}")
+            return
+        for aid, c in self.ctrl.items():
+            c.on_reference(t, r01, offsets)
+        self.retry(False)
+
+    def on_state(self, aid: str, msg) -> None:
+        c = self.ctrl[aid]
+        try:
+            if msg.agent_id != aid:
+                raise ValueError(f"state for {msg.agent_id!r} on {aid}'s topic")
+            t = finite_time(msg.header.stamp)
+        except (ValueError, TypeError, AttributeError) as exc:
+            c.drop(str(exc))
+            return
+        X = c.validate_state(msg.state)
+        if X is None:
+            return
+        self.pending[aid] = (int(msg.step), t, X, time.monotonic())
+        self.retry(False)
+
+    def retry(self, force: bool) -> None:
+        now = time.monotonic()
+        for aid in list(self.pending):
+            step, t, X, since = self.pending[aid]
+            late = force or now - since > self.pending_timeout
+            out = self.ctrl[aid].step(step, t, X, allow_stale=late)
+            if out is None and not late:
+                continue
+            del self.pending[aid]
+            if out is not None:
+                self.publish(aid, out)
+
+    def publish(self, aid: str, out) -> None:
+        f, c = self.f, self.ctrl[aid]
+        h = f.header(out.t)
+        self.pub_cmd[aid].publish(f.Command(header=h, agent_id=aid, step=out.step, torque=out.torque.tolist()))
+        self.pub_diag[aid].publish(f.Diag(
+            header=h, agent_id=aid, step=out.step, tracking_error=out.tracking_error.tolist(),
+            position_error=out.position_error, reference_state=out.reference_state.tolist(),
+            error_state=out.error_state.tolist(), feedback=out.feedback.tolist(),
+            compute_time_us=out.compute_time_us, dropped_inputs=c.dropped, missed_deadlines=c.stale_steps))
 
 
 def main(argv=None) -> int:
-    print("agent_controller: not implemented yet (the distributed closed loop, issue 4).", file=sys.stderr)
-    return 3
+    ap = argparse.ArgumentParser(prog="agent_controller", description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", help="scenario YAML (parameter 'scenario')")
+    ap.add_argument("--agents", help="comma-separated agent ids (parameter 'agents' or 'agent_id')")
+    ap.add_argument("--gain-kind", choices=("hinf", "h2"), help="override the scenario's gains.kind")
+    args, _ros = ap.parse_known_args(sys.argv[1:] if argv is None else argv)
+    node = create_node("agent_controller", parameters={}, args=sys.argv if argv is None else ["x"] + list(argv))
+    try:
+        scen = args.scenario or node.get_parameter("scenario", None)
+        agents = args.agents or node.get_parameter("agents", None) or node.get_parameter("agent_id", None)
+        if not scen or not agents:
+            print("agent_controller: error: need a scenario and agent_id/agents", file=sys.stderr)
+            return 2
+        sc = load_scenario(scen)
+        kind = args.gain_kind or node.get_parameter("gain_kind", None) or sc.gain_kind
+        ids = [a.strip() for a in str(agents).split(",") if a.strip()]
+        host = ControllerHost(node, sc, ids, kind, pending_timeout=float(sc.cfg["lockstep"]["timeout"]) / 2)
+    except (ScenarioError, ValueError) as exc:
+        print(f"agent_controller: error: {exc}", file=sys.stderr)
+        node.destroy()
+        return 2
+    stop = {"flag": False}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.__setitem__("flag", True))
+    ready = False
+    try:
+        while not stop["flag"]:
+            node.spin_once(0.02)
+            if host.pending:
+                host.retry(False)
+            if not ready and host.matched():
+                ready = True
+                print(f"READY agent_controller {','.join(ids)}", flush=True)
+    finally:
+        dropped = {a: c.dropped for a, c in host.ctrl.items()}
+        print(f"agent_controller {','.join(ids)}: stopped; dropped inputs {dropped}", flush=True)
+        node.destroy()
+    return 0
 
 
 if __name__ == "__main__":

@@ -1,10 +1,66 @@
-"""leader_reference node: broadcasts r_{0,1}(t) and every offset d(t), (29)/(30)."""
+"""`ros2 run hybrid_team_control leader_reference` — broadcasts r_{0,1}(t) and every agent's offset
+d(t) on /formation/reference (transient local), `lookahead` control steps ahead of /clock (N24).
+Thin shell around runtime.leader_reference.LeaderReference.
+"""
+from __future__ import annotations
+
+import argparse
+import signal
 import sys
+
+from ..runtime.leader_reference import LeaderReference
+from ..runtime.messages import REFERENCE_QOS, T_CLOCK, T_REF, Factory, stamp_seconds
+from ..runtime.scenario import ScenarioError, load_scenario
+from ..transport import qos
+from ..transport.node import create_node
 
 
 def main(argv=None) -> int:
-    print("leader_reference: not implemented yet (the distributed closed loop, issue 4).", file=sys.stderr)
-    return 3
+    ap = argparse.ArgumentParser(prog="leader_reference", description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", help="scenario YAML (parameter 'scenario')")
+    args, _ = ap.parse_known_args(sys.argv[1:] if argv is None else argv)
+    node = create_node("leader_reference", args=sys.argv if argv is None else ["x"] + list(argv))
+    try:
+        scen = args.scenario or node.get_parameter("scenario", None)
+        if not scen:
+            print("leader_reference: error: need a scenario", file=sys.stderr)
+            return 2
+        sc = load_scenario(scen, check_gain_files=False)
+        ref = LeaderReference(sc.plan(), sc.control_period, int(sc.cfg["rates"]["reference_lookahead"]), sc.n_steps)
+    except (ScenarioError, ValueError) as exc:
+        print(f"leader_reference: error: {exc}", file=sys.stderr)
+        node.destroy()
+        return 2
+    f = Factory(node)
+    pub = node.create_publisher(T_REF, "/formation/reference", REFERENCE_QOS)
+    clock = {"t": None}
+
+    def on_clock(msg):
+        t = stamp_seconds(msg.clock)
+        if clock["t"] is None or t > clock["t"]:
+            clock["t"] = t
+    sub = node.create_subscription(T_CLOCK, "/clock", on_clock, qos.CLOCK)
+
+    def publish_due():
+        for k in ref.due(clock["t"]):
+            t, r01, offs = ref.sample(k)
+            pub.publish(f.Ref(header=f.header(t), r01=r01.tolist(),
+                              offsets=[f.Offset(agent_id=a, offset=v.tolist()) for a, v in offs.items()]))
+    stop = {"flag": False}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.__setitem__("flag", True))
+    publish_due()                               # the first window, before the clock starts
+    ready = False
+    try:
+        while not stop["flag"]:
+            node.spin_once(0.02)
+            publish_due()
+            if not ready and sub.matched_count() >= 1 and pub.matched_count() >= 1:
+                ready = True
+                print("READY leader_reference", flush=True)
+    finally:
+        node.destroy()
+    return 0
 
 
 if __name__ == "__main__":

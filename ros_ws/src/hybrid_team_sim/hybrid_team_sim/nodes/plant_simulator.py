@@ -1,11 +1,197 @@
-"""plant_simulator node (issue 4)."""
-import sys
+"""`ros2 run hybrid_team_sim plant_simulator` — integrates the true plants of a scenario's agents in
+deterministic lock-step with their controllers. Thin shell around plant.PlantSimulator.
 
-from ..unfinished import unfinished
+Each step k: publish /clock t_k and every agent's /<agent>/state (step k); wait for every
+/<agent>/command of step k (after `lockstep.timeout` the last command is held and the miss
+counted); publish /<agent>/injected; integrate to t_k+1. With --agents (per-team split), the
+states of coupled agents simulated elsewhere are taken from their published /state of step k.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import select
+import signal
+import sys
+import time
+
+import numpy as np
+
+from hybrid_team_control.runtime.messages import T_CLOCK, T_COMMAND, T_INJECTED, T_STATE, Factory, vec
+from hybrid_team_control.runtime.scenario import ScenarioError, load_scenario
+from hybrid_team_control.transport import qos
+from hybrid_team_control.transport.node import create_node
+
+from ..plant import TORQUE_SIZE, PlantSimulator
+
+
+class SimulatorHost:
+    def __init__(self, node, sim: PlantSimulator, expected_readers: int = 1):
+        self.node, self.sim, self.f = node, sim, Factory(node)
+        self.expected_readers = expected_readers
+        self.clock_pub = node.create_publisher(T_CLOCK, "/clock", qos.CLOCK_PUBLISHER)
+        self.pub_state, self.pub_inj, self.subs = {}, {}, []
+        self.cmd = {}                  # agent -> (step, torque) of the current step
+        self.misses = {a.agent_id: 0 for a in sim.agents}
+        self.dropped = {a.agent_id: 0 for a in sim.agents}
+        self.k = 0
+        self.t_published = {}          # agent -> wall time its state of this step was published
+        self.rtt_us = []               # state publish -> command arrival, wall [us]
+        for a in sim.agents:
+            aid = a.agent_id
+            self.pub_state[aid] = node.create_publisher(T_STATE, f"/{aid}/state", qos.STATE)
+            self.pub_inj[aid] = node.create_publisher(T_INJECTED, f"/{aid}/injected", qos.STATE)
+            self.subs.append(node.create_subscription(T_COMMAND, f"/{aid}/command",
+                                                      lambda m, x=aid: self.on_command(x, m), qos.STATE))
+        self.ext = {}                  # external agent -> (step, X)
+        self.ext_subs = [node.create_subscription(T_STATE, f"/{e}/state", lambda m, x=e: self.on_external(x, m), qos.STATE)
+                         for e in sim.needs_external()]
+
+    def matched(self) -> bool:
+        return (all(s.matched_count() >= 1 for s in self.subs + self.ext_subs)
+                and all(p.matched_count() >= self.expected_readers for p in self.pub_state.values()))
+
+    def on_command(self, aid: str, msg) -> None:
+        role = self.sim.sc.agent(aid).role
+        try:
+            U = vec(msg.torque)
+            if msg.agent_id != aid or U.shape != (TORQUE_SIZE[role],) or not np.all(np.isfinite(U)):
+                raise ValueError
+        except (ValueError, TypeError):
+            self.dropped[aid] += 1
+            return
+        if int(msg.step) == self.k and aid not in self.cmd:
+            self.cmd[aid] = U
+            self.rtt_us.append((time.perf_counter() - self.t_published.get(aid, 0.0)) * 1e6)
+
+    def on_external(self, aid: str, msg) -> None:
+        X = vec(msg.state)
+        if X.size and np.all(np.isfinite(X)):
+            self.ext[aid] = (int(msg.step), X)
+
+    def publish_states(self) -> None:
+        t, k, f = self.sim.t, self.sim.k, self.f
+        self.clock_pub.publish(f.Clock(clock=f.time(t)))
+        for a in self.sim.agents:
+            self.pub_state[a.agent_id].publish(f.State(
+                header=f.header(t), agent_id=a.agent_id, team=a.team, index=a.index,
+                role=0 if a.role == "leader" else 1, step=k, state=self.sim.X[a.agent_id].tolist()))
+            self.t_published[a.agent_id] = time.perf_counter()
+
+    def run_step(self, timeout: float, wall_deadline: float | None = None) -> None:
+        """One step: states out, commands in (or held), exogenous terms, integration. Lock-step:
+        wait for every command up to `timeout`; free-running (`wall_deadline` given): wait until
+        the step's wall-clock deadline and hold whatever did not arrive (a deadline miss)."""
+        sim = self.sim
+        self.k = sim.k
+        self.cmd = {}
+        self.publish_states()
+        want = len(sim.agents)
+        need_ext = sim.needs_external()
+        deadline = time.monotonic() + timeout if wall_deadline is None else wall_deadline
+        def complete():
+            return len(self.cmd) == want and all(self.ext.get(e, (-1,))[0] == sim.k for e in need_ext)
+        while not complete() and time.monotonic() < deadline:
+            self.node.spin_once(min(0.05, max(0.0, deadline - time.monotonic())))
+        for a in sim.agents:
+            if a.agent_id in self.cmd:
+                sim.set_command(a.agent_id, self.cmd[a.agent_id])
+            else:
+                self.misses[a.agent_id] += 1           # hold the last command
+        for e in need_ext:
+            if e in self.ext:
+                sim.external[e] = self.ext[e][1]
+        exo = sim.exogenous()
+        f, t = self.f, sim.t
+        for aid, (v, c) in exo.items():
+            self.pub_inj[aid].publish(f.Injected(header=f.header(t), agent_id=aid, step=sim.k,
+                                                 disturbance=v.tolist(), coupling=c.tolist()))
+        sim.advance(exo)
+
+
+def _wait_start_line(timeout: float) -> bool:
+    r, _, _ = select.select([sys.stdin], [], [], timeout)
+    return bool(r) and sys.stdin.readline().strip() == "start"
 
 
 def main(argv=None) -> int:
-    return unfinished("plant_simulator", "issue 4")
+    ap = argparse.ArgumentParser(prog="plant_simulator", description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", help="scenario YAML (parameter 'scenario')")
+    ap.add_argument("--agents", help="comma-separated agents to simulate here (default: all)")
+    ap.add_argument("--expected-readers", type=int, default=None,
+                    help="subscribers each /state must have before starting (controller + recorder)")
+    ap.add_argument("--wait-for-start", action="store_true",
+                    help="after matching, wait for a 'start' line on stdin (the launcher's go)")
+    ap.add_argument("--summary", help="write the run summary JSON here")
+    args, _ = ap.parse_known_args(sys.argv[1:] if argv is None else argv)
+    node = create_node("plant_simulator", args=sys.argv if argv is None else ["x"] + list(argv))
+    stop = {"flag": False}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.__setitem__("flag", True))
+    try:
+        scen = args.scenario or node.get_parameter("scenario", None)
+        if not scen:
+            print("plant_simulator: error: need a scenario", file=sys.stderr)
+            return 2
+        sc = load_scenario(scen, check_gain_files=False)
+        agents = args.agents or node.get_parameter("agents", None)
+        ids = [a.strip() for a in str(agents).split(",")] if agents else None
+        sim = PlantSimulator(sc, ids)
+        readers = args.expected_readers or int(node.get_parameter("expected_readers", 1))
+        host = SimulatorHost(node, sim, readers)
+    except (ScenarioError, ValueError) as exc:
+        print(f"plant_simulator: error: {exc}", file=sys.stderr)
+        node.destroy()
+        return 2
+    ls = sc.cfg["lockstep"]
+    t_wait = time.monotonic() + float(ls["start_timeout"])
+    while not host.matched() and not stop["flag"]:
+        if time.monotonic() > t_wait:
+            print("plant_simulator: error: endpoints not matched within lockstep.start_timeout", file=sys.stderr)
+            node.destroy()
+            return 4
+        node.spin_once(0.05)
+    print(f"READY plant_simulator {len(sim.agents)} agents", flush=True)
+    if args.wait_for_start and not stop["flag"]:
+        while not _wait_start_line(0.1):
+            node.spin_once(0.0)
+            if stop["flag"] or time.monotonic() > t_wait:
+                node.destroy()
+                return 4
+    n = sc.n_steps
+    wall0 = time.perf_counter()
+    report_every = max(1, n // 10)
+    timeout = float(ls["timeout"])
+    realtime = ls["mode"] == "realtime"
+    mono0 = time.monotonic()
+    while sim.k < n and not stop["flag"]:
+        if realtime:
+            host.run_step(timeout, wall_deadline=mono0 + (sim.k + 1) * sc.control_period)
+            lag = time.monotonic() - (mono0 + sim.k * sc.control_period)
+            if lag < 0:
+                time.sleep(-lag)
+        else:
+            host.run_step(timeout)
+        if sim.k % report_every == 0:
+            el = time.perf_counter() - wall0
+            print(f"plant_simulator: t = {sim.t:7.2f} / {sc.duration:g} s  ({100 * sim.k / n:3.0f} %, "
+                  f"real-time factor {sim.t / max(el, 1e-9):.2f}, misses {sum(host.misses.values())})", flush=True)
+    host.k = sim.k
+    host.publish_states()                      # the final state
+    wall = time.perf_counter() - wall0
+    summary = {"steps": sim.k, "t_end": sim.t, "wall_s": wall, "real_time_factor": sim.t / max(wall, 1e-9),
+               "misses": host.misses, "dropped_commands": host.dropped, "failed": sim.failed,
+               "completed": sim.k >= n, "mode": ls["mode"],
+               "round_trip_us": {"median": float(np.median(host.rtt_us)) if host.rtt_us else None,
+                                 "p99": float(np.percentile(host.rtt_us, 99)) if host.rtt_us else None,
+                                 "n": len(host.rtt_us)}}
+    if args.summary:
+        with open(args.summary, "w") as fh:
+            json.dump(summary, fh, indent=1)
+    print("SUMMARY " + json.dumps(summary), flush=True)
+    node.spin_once(0.2)                        # let reliable writers flush
+    node.destroy()
+    return 0 if summary["completed"] else 5
 
 
 if __name__ == "__main__":

@@ -1,11 +1,234 @@
-"""recorder node (issue 4)."""
-import sys
+"""recorder node (issue 4): subscribe to a run's topics and write them to MCAP (ROS 2 profile).
 
-from ..unfinished import unfinished
+    recorder --output run.mcap --agents team1/leader team1/follower1 [--topics /extra ...]
+             [--scenario scenario.yaml] [--duration S] [--chunk-size BYTES] [--compression zstd]
+    recorder --ros-args -p output:=run.mcap -p agents:="[team1/leader]"
+
+Topics: /clock, /formation/reference and, for every agent id, run_data.agent_topics (state,
+injected, command, diagnostics), plus any `--topics` (their types must be run topics, or given as
+`topic:pkg/msg/Type`).  The scenario file's text is stored as MCAP metadata
+hybrid_team/scenario_yaml; without --agents/--topics its agents are recorded, and its
+recording.chunk_size is used unless --chunk-size is given.  Stops cleanly on SIGINT/SIGTERM (or after --duration), writes the
+summary and footer, prints per-topic counts.  Exit status 0, or 1 when writing failed.
+"""
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+
+def _parse_topic(spec: str):
+    from ..recording.recorder import topic_type
+    topic, sep, typ = spec.partition(":")
+    if not sep:
+        typ = topic_type(topic)
+        if typ is None:
+            raise ValueError(f"topic {topic}: unknown type; give it as {topic}:pkg/msg/Type")
+    return topic, typ
+
+
+def _as_list(value):
+    if value is None:
+        return None
+    if isinstance(value, str):
+        return [v for v in value.replace(",", " ").split() if v]
+    return [str(v) for v in value]
+
+
+def _print(text: str) -> None:
+    print(text, flush=True)
+
+
+class _StopFlag:
+    """SIGINT/SIGTERM -> set (only installable from the main thread)."""
+
+    def __init__(self, external=None):
+        self.event = threading.Event()
+        self.external = external
+        self.signal = None
+        self._old = {}
+
+    def install(self):
+        if threading.current_thread() is not threading.main_thread():
+            return self
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        self.signal = signum
+        self.event.set()
+
+    def restore(self):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        self._old.clear()
+
+    def is_set(self) -> bool:
+        if self.event.is_set():
+            return True
+        ext = self.external
+        return bool(ext is not None and (ext.is_set() if hasattr(ext, "is_set") else ext()))
+
+
+def run_recorder(output, topics=None, agents=None, scenario=None, scenario_yaml=None,
+                 clock: bool = True, reference: bool = True, duration: float | None = None,
+                 chunk_size: int | None = None, compression: str | None = "default",
+                 flush_interval: float | None = None, backend: str = "auto", node=None,
+                 stop=None, log=None, args=None) -> dict:
+    """Record until `stop` (callable / Event), SIGINT/SIGTERM (main thread only) or `duration`
+    seconds. `topics`: extra "topic" or "topic:pkg/msg/Type" specs; `agents`: agent ids whose
+    run topics are recorded; `scenario`: YAML file (or `scenario_yaml` text) stored as metadata.
+    Returns the Recorder summary (+ "ok", "error", "signal")."""
+    from hybrid_team_control.transport import create_node, qos
+
+    log = log or _print
+    from ..recording.mcap_writer import (DEFAULT_CHUNK_SIZE, DEFAULT_COMPRESSION,
+                                         DEFAULT_FLUSH_INTERVAL_S, BagWriter)
+    from ..recording.recorder import Recorder, run_topics
+
+    if scenario is not None and (not agents and not topics or chunk_size is None):
+        try:
+            from hybrid_team_control.runtime.scenario import load_scenario
+            sc = load_scenario(scenario, check_gain_files=False)
+        except ImportError:
+            sc = None
+        except ValueError as exc:
+            if not agents and not topics:
+                raise
+            log(f"[recorder] warning: {exc}")            # agents given: record anyway
+            sc = None
+        if sc is not None:
+            if not agents and not topics:
+                agents = sc.agent_ids
+            if chunk_size is None:
+                chunk_size = (sc.cfg.get("recording") or {}).get("chunk_size")
+    specs = run_topics(agents or (), clock=clock, reference=reference)
+    for spec in topics or ():
+        t = _parse_topic(spec)
+        if t[0] not in {s[0] for s in specs}:
+            specs.append(t)
+    if not agents and not topics:
+        raise ValueError("nothing to record beyond /clock and /formation/reference; "
+                         "give --agents, --topics or --scenario")
+    if scenario is not None and scenario_yaml is None:
+        scenario_yaml = Path(scenario).read_text()
+    out = Path(output)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    writer = BagWriter(out, chunk_size=chunk_size or DEFAULT_CHUNK_SIZE,
+                       compression=DEFAULT_COMPRESSION if compression == "default" else compression,
+                       flush_interval_s=DEFAULT_FLUSH_INTERVAL_S if flush_interval is None
+                       else flush_interval)
+    own_node = node is None
+    flag = _StopFlag(stop).install()
+    rec = None
+    error = None
+    try:
+        if scenario_yaml is not None:
+            writer.add_scenario(scenario_yaml, **({"scenario_path": str(scenario)} if scenario else {}))
+        rec = Recorder(writer, specs)
+        subs = []
+        if own_node:
+            node = create_node("recorder", backend=backend, args=args if args is not None else [])
+        for topic, typ in specs:
+            # deep reader queues (nothing lost while the writer compresses a chunk); transient
+            # local only where the publisher offers it (else the QoS would not match)
+            q = qos.QosProfile(durability="transient_local" if topic == "/formation/reference"
+                               else "volatile", depth=1000)
+            subs.append(node.create_subscription(typ, topic, rec.callback(topic), q))
+        log(f"[recorder] recording {len(specs)} topics to {out}")
+        ready = False
+        end = None if duration is None else time.monotonic() + float(duration)
+        while not flag.is_set():
+            if end is not None and time.monotonic() >= end:
+                break
+            node.spin_once(0.05)
+            rec.tick()
+            if not ready and all(sub.matched_count() >= 1 for sub in subs):
+                ready = True                  # every topic has a publisher: the launcher may start
+                print("READY recorder", flush=True)
+    except Exception as exc:          # noqa: BLE001 - reported, file closed, non-zero exit
+        error = exc
+    finally:
+        flag.restore()
+        summary = None
+        try:
+            summary = rec.close() if rec is not None else (writer.close() or {})
+        except Exception as exc:      # noqa: BLE001
+            error = error or exc
+        if own_node and node is not None:
+            node.destroy()
+    summary = dict(summary or {"path": str(out)})
+    summary["ok"] = error is None
+    summary["error"] = None if error is None else f"{type(error).__name__}: {error}"
+    summary["signal"] = flag.signal
+    _print_summary(summary, log)
+    return summary
+
+
+def _print_summary(s: dict, log):
+    if "written" in s:
+        log(f"[recorder] {s['path']}: received {s['total_received']}, written "
+            f"{s['total_written']}, not recorded {s['total_failed']}")
+        for topic in s["written"]:
+            log(f"  {topic:40s} received {s['received'][topic]:7d}  written "
+                f"{s['written'][topic]:7d}  failed {s['failed'][topic]:5d}")
+    if s.get("error"):
+        log(f"[recorder] ERROR: {s['error']}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="recorder", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--output", "-o", help="MCAP file to write (parameter `output`)")
+    p.add_argument("--agents", nargs="*", help="agent ids, e.g. team1/leader team1/follower1")
+    p.add_argument("--topics", nargs="*", help="extra topics (topic or topic:pkg/msg/Type)")
+    p.add_argument("--scenario", help="scenario YAML stored as metadata hybrid_team/scenario_yaml")
+    p.add_argument("--no-clock", action="store_true", help="do not record /clock")
+    p.add_argument("--duration", type=float, help="stop after this many seconds")
+    p.add_argument("--chunk-size", type=int, help="chunk size in bytes (default 256 KiB)")
+    p.add_argument("--compression", choices=["zstd", "lz4", "none"], help="chunk compression")
+    p.add_argument("--flush-interval", type=float, help="write a chunk at least every S seconds")
+    p.add_argument("--backend", default="auto", choices=["auto", "rclpy", "dds"])
+    return p
 
 
 def main(argv=None) -> int:
-    return unfinished("recorder", "issue 4")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ros_args = argv[argv.index("--ros-args"):] if "--ros-args" in argv else []
+    own = argv[:argv.index("--ros-args")] if ros_args else argv
+    ns = build_parser().parse_args(own)
+    from hybrid_team_control.transport import create_node
+    try:
+        node = create_node("recorder", backend=ns.backend, args=ros_args)
+    except Exception as exc:          # noqa: BLE001
+        print(f"recorder: cannot create the node: {exc}", file=sys.stderr)
+        return 1
+    try:
+        output = ns.output or node.get_parameter("output", None)
+        agents = ns.agents if ns.agents is not None else _as_list(node.get_parameter("agents", None))
+        topics = ns.topics if ns.topics is not None else _as_list(node.get_parameter("topics", None))
+        scenario = ns.scenario or node.get_parameter("scenario", None)
+        if not output:
+            print("recorder: no output file (--output or -p output:=FILE)", file=sys.stderr)
+            return 2
+        compression = "default" if ns.compression is None else (
+            None if ns.compression == "none" else ns.compression)
+        try:
+            summary = run_recorder(output, topics=topics, agents=agents, scenario=scenario,
+                                   clock=not ns.no_clock, duration=ns.duration,
+                                   chunk_size=ns.chunk_size, compression=compression,
+                                   flush_interval=ns.flush_interval, node=node)
+        except (ValueError, OSError) as exc:
+            print(f"recorder: {exc}", file=sys.stderr)
+            return 2
+    finally:
+        node.destroy()
+    return 0 if summary["ok"] else 1
 
 
 if __name__ == "__main__":

@@ -65,6 +65,9 @@ class RunData:
     message_counts: dict           # topic -> messages read
     truncated: bool = False        # the file had no summary/footer (writer killed); read up to the
                                    # last complete chunk
+    dropped: dict = field(default_factory=dict)  # "<topic> <field>" -> messages left out of the
+                                   # arrays because that array's length differed from the
+                                   # topic's usual length (e.g. injected malformed messages)
 
     def leaders(self) -> list:
         return [a for a in self.agents.values() if a.role == "leader"]

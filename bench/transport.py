@@ -1,0 +1,110 @@
+"""Transport round trip: AgentState (27 floats) out, AgentCommand (12 floats) back, between two OS
+processes over our node wrapper (the state -> command leg of the lock-step loop).
+
+    .venv/bin/python bench/transport.py [--rounds 2000] [--backend dds] [--domain N]
+
+The echo process is this script with --echo. Both use ROS 2 default QoS (reliable, keep-last 10)
+and ROS_LOCALHOST_ONLY=1 unless ROS_LOCALHOST_ONLY / ROS_AUTOMATIC_DISCOVERY_RANGE are set.
+Reports median and p99 of the round trip and of publish() alone. Target: p99 <= 1 ms.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import random
+import statistics
+import subprocess
+import sys
+import time
+
+from hybrid_team_control.transport import STATE, create_node
+
+STATE_T, COMMAND_T = "hybrid_team_msgs/msg/AgentState", "hybrid_team_msgs/msg/AgentCommand"
+
+
+def echo(backend: str) -> None:
+    node = create_node("bench_echo", "/bench", backend=backend, args=[])
+    Command = node.message_type(COMMAND_T)
+    pub = node.create_publisher(COMMAND_T, "command", STATE)
+    cmd = Command(agent_id="team1/follower1", torque=[0.0] * 12)
+
+    def on_state(msg):
+        cmd.step = msg.step
+        cmd.header.stamp = msg.header.stamp
+        cmd.torque = [x * 0.5 for x in msg.state[:12]]
+        pub.publish(cmd)
+
+    node.create_subscription(STATE_T, "state", on_state, STATE)
+    deadline = time.monotonic() + 300          # the parent terminates us; this is a safety net
+    while time.monotonic() < deadline:
+        node.spin_once(0.5)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--rounds", type=int, default=2000)
+    ap.add_argument("--warmup", type=int, default=200)
+    ap.add_argument("--backend", default="auto")
+    ap.add_argument("--domain", type=int, default=None, help="ROS_DOMAIN_ID (default: random 150..229)")
+    ap.add_argument("--echo", action="store_true", help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    if a.echo:
+        echo(a.backend)
+        return 0
+
+    env = dict(os.environ)
+    env.setdefault("ROS_DOMAIN_ID", str(a.domain if a.domain is not None else random.randint(150, 229)))
+    if "ROS_AUTOMATIC_DISCOVERY_RANGE" not in env:
+        env.setdefault("ROS_LOCALHOST_ONLY", "1")
+    os.environ.update(env)
+    t0 = time.monotonic()
+    child = subprocess.Popen([sys.executable, __file__, "--echo", "--backend", a.backend], env=env)
+    try:
+        node = create_node("bench_ping", "/bench", backend=a.backend, args=[])
+        State = node.message_type(STATE_T)
+        pub = node.create_publisher(STATE_T, "state", STATE)
+        got = []
+        sub = node.create_subscription(COMMAND_T, "command", lambda m: got.append(m.step), STATE)
+        if not node.wait_for(lambda: pub.matched_count() and sub.matched_count(), 20.0):
+            print("echo process not matched within 20 s", file=sys.stderr)
+            return 1
+        print(f"backend {node.backend}, domain {node.domain_id}: echo matched "
+              f"{time.monotonic() - t0:.2f} s after its launch")
+        msg = State(agent_id="team1/follower1", team=1, index=1, role=State.ROLE_FOLLOWER,
+                    state=[0.1 * i for i in range(27)])
+        msg.header.frame_id = "world"
+        rtt, pub_us = [], []
+        for step in range(a.warmup + a.rounds):
+            msg.step = step
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(step * 10_000_000, 1_000_000_000)
+            t = time.perf_counter_ns()
+            pub.publish(msg)
+            tp = time.perf_counter_ns()
+            end = time.monotonic() + 2.0
+            while (not got or got[-1] != step) and time.monotonic() < end:
+                node.spin_once(0.1)
+            if not got or got[-1] != step:
+                print(f"step {step}: no answer within 2 s", file=sys.stderr)
+                return 1
+            if step >= a.warmup:
+                rtt.append((time.perf_counter_ns() - t) / 1e3)
+                pub_us.append((tp - t) / 1e3)
+        rtt.sort()
+        p99 = rtt[int(0.99 * (len(rtt) - 1))]
+        print(f"round trip AgentState(27) -> AgentCommand(12), {a.rounds} rounds: "
+              f"median {statistics.median(rtt):.0f} us, p99 {p99:.0f} us, max {rtt[-1]:.0f} us "
+              f"(target p99 <= 1000 us: {'met' if p99 <= 1000 else 'NOT met'})")
+        print(f"publish() alone: median {statistics.median(pub_us):.0f} us; load average "
+              f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs (other load inflates p99)")
+        node.destroy()
+        return 0
+    finally:
+        child.terminate()
+        try:
+            child.wait(5)
+        except subprocess.TimeoutExpired:
+            child.kill()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Run-time logic of the nodes as pure classes (no transport): agent controller, leader reference."""

@@ -1,0 +1,206 @@
+"""The per-agent controller of Section V.C as a pure class: local information only.
+
+Each control step k: the reference input r(t_k) from the broadcast r_{0,1}(t_k) and the agent's own
+offset d(t_k) ((29)/(30)); the reference model state X_r integrated locally ((27)/(28), exact ZOH);
+the error state e of (43)/(44); the PDC feedback u = sum_k h_k K_k e (69); the torque
+U = tau_inv + tau_fb of the control split (46)-(51).
+"""
+from __future__ import annotations
+
+import math
+import time
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..design.error_system import FollowerErrorSystem, LeaderErrorSystem
+from ..design.gait import Gait
+from ..design.gains import PDCLaw
+from ..design.reference import N_R, ReferenceModel, trailer_planar_from_leader
+from ..models.biped import Biped
+from ..models.params import load_biped, load_tractor_trailer
+from ..models.tractor_trailer import TractorTrailer
+
+STATE_SIZE = {"leader": 6, "follower": 27}
+TORQUE_SIZE = {"leader": 2, "follower": 12}
+
+
+class BadInput(ValueError):
+    """A message that cannot be used (wrong size, NaN/Inf, unknown agent): dropped and counted."""
+
+
+def finite_vector(name: str, value, size: int) -> np.ndarray:
+    a = np.asarray(value, dtype=np.float64)
+    if a.shape != (size,):
+        raise BadInput(f"{name}: expected {size} values, got {a.size}")
+    if not np.all(np.isfinite(a)):
+        raise BadInput(f"{name}: contains NaN or Inf")
+    return a
+
+
+@dataclass
+class ReferenceSample:
+    t: float
+    r01: np.ndarray           # r_{0,1}(t), leader layout (9)
+    offset: np.ndarray        # this agent's offset d(t) in its own layout (9)
+
+
+class ReferenceBuffer:
+    """Samples of the broadcast reference by time; exact lookup, else the latest earlier (stale)."""
+
+    def __init__(self, capacity: int = 256):
+        self.capacity = capacity
+        self._by_t: OrderedDict = OrderedDict()
+
+    def add(self, s: ReferenceSample) -> None:
+        key = round(s.t, 9)
+        self._by_t[key] = s
+        self._by_t.move_to_end(key)
+        while len(self._by_t) > self.capacity:
+            self._by_t.popitem(last=False)
+
+    def __len__(self) -> int:
+        return len(self._by_t)
+
+    def exact(self, t: float):
+        return self._by_t.get(round(t, 9))
+
+    def latest_before(self, t: float):
+        best = None
+        for k, s in self._by_t.items():
+            if k <= t + 1e-9 and (best is None or k > best.t):
+                best = s
+        if best is None and self._by_t:            # nothing earlier: the earliest we have
+            best = min(self._by_t.values(), key=lambda s: s.t)
+        return best
+
+    def prune_before(self, t: float) -> None:
+        for k in [k for k in self._by_t if k < t - 1e-9]:
+            del self._by_t[k]
+
+
+@dataclass
+class ControlOutput:
+    step: int
+    t: float
+    torque: np.ndarray
+    tracking_error: np.ndarray
+    position_error: float
+    reference_state: np.ndarray
+    error_state: np.ndarray
+    feedback: np.ndarray
+    compute_time_us: float
+    stale_reference: bool
+
+
+class AgentController:
+    """One agent's controller (leader: tractor-trailer, follower: biped)."""
+
+    def __init__(self, agent_id: str, role: str, gains: PDCLaw, error_system, reference_model: ReferenceModel,
+                 hitch_length: float, control_period: float):
+        if role not in STATE_SIZE:
+            raise ValueError(f"{agent_id}: role must be 'leader' or 'follower', got {role!r}")
+        if gains.agent_type != role:
+            raise ValueError(f"{agent_id}: gain file {gains.path} is for a {gains.agent_type}, not a {role}")
+        if gains.n != error_system.n:
+            raise ValueError(f"{agent_id}: gain file {gains.path} has error size {gains.n}, "
+                             f"the {role} error system {error_system.n}")
+        self.agent_id, self.role = agent_id, role
+        self.gains, self.es, self.ref_model = gains, error_system, reference_model
+        self.hitch_length = float(hitch_length)
+        self.dt = float(control_period)
+        self.refs = ReferenceBuffer()
+        self.X_r = None               # reference model state (27)/(28)
+        self.t_last = None
+        self.r_last = None
+        self.dropped = 0
+        self.stale_steps = 0
+        self.last_error = ""
+
+    @classmethod
+    def create(cls, agent_id: str, role: str, gains_path, control_period: float, reference_rate: float = 10.0):
+        """Build from the package's nominal model and a gain artifact (refused if stale)."""
+        if role == "leader":
+            model = TractorTrailer(load_tractor_trailer())
+            es = LeaderErrorSystem(model)
+            hitch = model.params.d
+        else:
+            model = Biped(load_biped())
+            es = FollowerErrorSystem(model, gait=Gait(model))     # stepping gait (design/NOTES.md N22)
+            hitch = TractorTrailer(load_tractor_trailer()).params.d
+        gains = PDCLaw(gains_path, expected_model_hash=model.model_hash)
+        es.A_r, es.B_r = -reference_rate * np.eye(N_R), reference_rate * np.eye(N_R)
+        return cls(agent_id, role, gains, es, ReferenceModel(rate=reference_rate), hitch, control_period)
+
+    # ------------------------------------------------------------------ inputs
+    def drop(self, reason: str) -> None:
+        self.dropped += 1
+        self.last_error = reason
+
+    def on_reference(self, t: float, r01, offsets: dict) -> bool:
+        """A FormationReference sample; offsets: agent id -> 9-vector. Bad -> dropped (False)."""
+        try:
+            if not math.isfinite(t):
+                raise BadInput("reference stamp is not finite")
+            r01 = finite_vector("r01", r01, N_R)
+            if self.agent_id not in offsets:
+                raise BadInput(f"reference has no offset for {self.agent_id}")
+            off = finite_vector(f"offset[{self.agent_id}]", offsets[self.agent_id], N_R)
+        except BadInput as exc:
+            self.drop(str(exc))
+            return False
+        self.refs.add(ReferenceSample(float(t), r01, off))
+        return True
+
+    def reference_input(self, s: ReferenceSample) -> np.ndarray:
+        """(29) r_{0,i} = r_{0,1} + d_{0,i}; (30) r_{j,i} = trailer point of r_{0,i} + d_{j,i}."""
+        if self.role == "leader":
+            return s.r01 + s.offset
+        return trailer_planar_from_leader(s.r01, self.hitch_length) + s.offset
+
+    def has_reference(self, t: float) -> bool:
+        return self.refs.exact(t) is not None
+
+    def validate_state(self, X):
+        try:
+            return finite_vector(f"{self.agent_id} state", X, STATE_SIZE[self.role])
+        except BadInput as exc:
+            self.drop(str(exc))
+            return None
+
+    # ------------------------------------------------------------------ the control step
+    def step(self, step: int, t: float, X, allow_stale: bool = False) -> ControlOutput | None:
+        """One control step at the state X(t_k); None if the reference for t_k is missing and
+        stale references are not allowed (the caller waits), or the state is bad (dropped)."""
+        t0 = time.perf_counter()
+        X = self.validate_state(X)
+        if X is None:
+            return None
+        s = self.refs.exact(t)
+        stale = s is None
+        if stale:
+            if not allow_stale or len(self.refs) == 0:
+                return None
+            s = self.refs.latest_before(t)
+            self.stale_steps += 1
+        r = self.reference_input(s)
+        if self.X_r is None or self.t_last is None or not (t > self.t_last):
+            self.X_r = self.ref_model.steady_state(r)          # start / rejoin (Remark 1)
+        else:
+            self.X_r = self.ref_model.step(self.X_r, self.r_last, t - self.t_last)
+        self.t_last, self.r_last = t, r
+        e = self.es.error_state(X, self.X_r)
+        if self.role == "follower":        # gait (N22): feedback on V_h - V_hd, V_hd(t) from the gait
+            u = self.gains(self.es.feedback_state(e, t))
+            U = self.es.torque(e, u, t)
+        else:
+            u = self.gains(e)
+            U = self.es.torque(e, u)
+        self.refs.prune_before(t)
+        if self.role == "leader":
+            track, pos = e[9:15], float(np.hypot(e[9], e[10]))
+        else:
+            track, pos = e[9:36], float(np.hypot(e[21], e[22]))
+        return ControlOutput(int(step), float(t), U, track, pos, self.X_r.copy(), e, u,
+                             (time.perf_counter() - t0) * 1e6, stale)

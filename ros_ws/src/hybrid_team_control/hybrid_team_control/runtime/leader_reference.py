@@ -1,0 +1,37 @@
+"""The leader-reference broadcaster as a pure class: samples of r_{0,1}(t) (team 1 leader's ideal
+trajectory) and every agent's offset d(t) ((29)/(30), formation changes and detours included).
+
+A sample for control step k (t_k = k dt) is published `lookahead` steps before it is due: the
+plant simulator's /clock at t_k releases the sample of step k + lookahead (N24), so in lock-step
+the controllers never wait for the reference, and a controller that joins late receives the
+window from the transient-local history.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..design.reference import FormationPlan
+
+
+class LeaderReference:
+    def __init__(self, plan: FormationPlan, control_period: float, lookahead: int, n_steps: int):
+        self.plan = plan
+        self.dt = float(control_period)
+        self.lookahead = int(lookahead)
+        self.n_steps = int(n_steps)
+        self.next_step = 0                     # first step not yet published
+        self.agent_ids = plan.agent_ids()
+
+    def sample(self, k: int) -> tuple:
+        """(t_k, r_{0,1}(t_k), {agent id: offset}) of step k."""
+        t = k * self.dt
+        return t, np.asarray(self.plan.leader_input(1, t), float), {
+            a: np.asarray(v, float) for a, v in self.plan.offsets(t).items()}
+
+    def due(self, t_clock: float | None) -> list:
+        """Steps to publish now: up to (clock step + lookahead), at most the run's last step."""
+        k_clock = -1 if t_clock is None else int(round(t_clock / self.dt))
+        last = min(max(k_clock, 0) + self.lookahead, self.n_steps)
+        steps = list(range(self.next_step, last + 1))
+        self.next_step = max(self.next_step, last + 1)
+        return steps

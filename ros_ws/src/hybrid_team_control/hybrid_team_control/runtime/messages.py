@@ -1,0 +1,63 @@
+"""Building and reading our messages, the same for both transport backends."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..transport import qos as qos_mod
+
+# /formation/reference: transient local with a history deep enough for the look-ahead window (N24)
+REFERENCE_QOS = qos_mod.QosProfile(durability="transient_local", depth=256)
+T_STATE = "hybrid_team_msgs/msg/AgentState"
+T_COMMAND = "hybrid_team_msgs/msg/AgentCommand"
+T_DIAG = "hybrid_team_msgs/msg/ControllerDiagnostics"
+T_REF = "hybrid_team_msgs/msg/FormationReference"
+T_OFFSET = "hybrid_team_msgs/msg/AgentOffset"
+T_INJECTED = "hybrid_team_msgs/msg/InjectedTerms"
+T_CLOCK = "rosgraph_msgs/msg/Clock"
+T_TIME = "builtin_interfaces/msg/Time"
+T_HEADER = "std_msgs/msg/Header"
+
+
+def split_time(t: float) -> tuple:
+    ns = int(round(t * 1e9))
+    return ns // 1_000_000_000, ns % 1_000_000_000
+
+
+def stamp_seconds(stamp) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+class Factory:
+    """Message constructors of one node's backend."""
+
+    def __init__(self, node):
+        self.node = node
+        self.Time = node.message_type(T_TIME)
+        self.Header = node.message_type(T_HEADER)
+        self.State = node.message_type(T_STATE)
+        self.Command = node.message_type(T_COMMAND)
+        self.Diag = node.message_type(T_DIAG)
+        self.Ref = node.message_type(T_REF)
+        self.Offset = node.message_type(T_OFFSET)
+        self.Injected = node.message_type(T_INJECTED)
+        self.Clock = node.message_type(T_CLOCK)
+
+    def time(self, t: float):
+        s, ns = split_time(t)
+        return self.Time(sec=s, nanosec=ns)
+
+    def header(self, t: float):
+        return self.Header(stamp=self.time(t), frame_id="world")
+
+
+def vec(msg_field) -> np.ndarray:
+    return np.asarray(msg_field, dtype=np.float64)
+
+
+def finite_time(stamp) -> float:
+    t = stamp_seconds(stamp)
+    if not math.isfinite(t):
+        raise ValueError("stamp not finite")
+    return t

@@ -1,0 +1,62 @@
+"""The node set of a scenario, described once: used by the ROS 2 launch file
+(launch/scenario.launch.py) and by `hybrid-team launch` (hybrid_team_sim.launcher)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .scenario import Scenario
+
+MODULES = {
+    ("hybrid_team_sim", "plant_simulator"): "hybrid_team_sim.nodes.plant_simulator",
+    ("hybrid_team_sim", "recorder"): "hybrid_team_sim.nodes.recorder",
+    ("hybrid_team_control", "leader_reference"): "hybrid_team_control.nodes.leader_reference",
+    ("hybrid_team_control", "agent_controller"): "hybrid_team_control.nodes.agent_controller",
+}
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    name: str              # process / node name
+    package: str
+    executable: str
+    namespace: str
+    arguments: tuple       # command-line arguments after the executable
+
+    @property
+    def module(self) -> str:
+        return MODULES[(self.package, self.executable)]
+
+
+def node_set(sc: Scenario, scenario_file: str, record: str | None = None, gain_kind: str | None = None,
+             wait_for_start: bool = True) -> list:
+    """Simulator(s) first, then recorder, leader_reference and the controllers
+    (`processes.agents_per_process` agents per process; one per agent by default)."""
+    readers = ["--expected-readers", str(1 + (1 if record else 0))]
+    go = ["--wait-for-start"] if wait_for_start else []
+    out = []
+    if sc.cfg["processes"]["simulators"] == "per_team":
+        for i in sorted({a.team for a in sc.agents}):
+            ids = ",".join(a.agent_id for a in sc.agents if a.team == i)
+            out.append(NodeSpec(f"plant_simulator_team{i}", "hybrid_team_sim", "plant_simulator", f"/team{i}",
+                                ("--scenario", scenario_file, "--agents", ids, *go, *readers)))
+    else:
+        out.append(NodeSpec("plant_simulator", "hybrid_team_sim", "plant_simulator", "/",
+                            ("--scenario", scenario_file, *go, *readers)))
+    if record:
+        out.append(NodeSpec("recorder", "hybrid_team_sim", "recorder", "/",
+                            ("--output", record, "--scenario", scenario_file, "--agents", *sc.agent_ids)))
+    out.append(NodeSpec("leader_reference", "hybrid_team_control", "leader_reference", "/",
+                        ("--scenario", scenario_file)))
+    kind = ("--gain-kind", gain_kind) if gain_kind else ()
+    n = int(sc.cfg["processes"]["agents_per_process"])
+    ids = sc.agent_ids
+    for s in range(0, len(ids), n):
+        group = ids[s:s + n]
+        if n == 1:
+            a = sc.agent(group[0])
+            name, ns = f"agent_controller_{a.node_name}", f"/team{a.team}"
+        else:
+            name, ns = f"agent_controllers_{s // n}", "/"
+        out.append(NodeSpec(name, "hybrid_team_control", "agent_controller", ns,
+                            ("--scenario", scenario_file, "--agents", ",".join(group), *kind)))
+    return out

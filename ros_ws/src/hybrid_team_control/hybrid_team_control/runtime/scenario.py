@@ -1,0 +1,316 @@
+"""The scenario YAML: one file describes the teams, agents, initial conditions, formation (offsets,
+obstacles), disturbance, coupling, rates and gains. It drives both the ROS 2 launch file and
+`hybrid-team launch`; every error names the file, the key and the reason, before anything starts.
+"""
+from __future__ import annotations
+
+import copy
+import hashlib
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from ..design.pipeline import load_artifact
+from ..design.reference import FormationPlan
+from ..models.params import load_biped, load_tractor_trailer
+from ..models.validation import positive_scalar, require_keys
+
+FORMAT_VERSION = 1
+TOP_KEYS = {"version": True, "name": False, "duration": True, "seed": False, "rates": False,
+            "lockstep": False, "gains": True, "plant": False, "disturbance": False, "coupling": False,
+            "initial_error": False, "processes": False, "recording": False, "formation": True}
+DEFAULTS = {
+    "name": "scenario", "seed": 0,
+    "rates": {"control": 100.0, "integration_step": 0.005, "reference_lookahead": 20},
+    "lockstep": {"mode": "lockstep", "timeout": 1.0, "start_timeout": 60.0},
+    "plant": {"model_mismatch": True},
+    "disturbance": {"variance": 0.0, "channels": "velocity", "steps": []},
+    "coupling": {"gain": 0.0, "channels": "velocity"},
+    "initial_error": {"leader": [0.0] * 6, "follower": [0.0] * 3, "per_agent": {}},
+    "processes": {"agents_per_process": 1, "simulators": "single"},
+    "recording": {"chunk_size": 262144},
+}
+CHANNELS = {"leader": {"velocity": slice(4, 6), "all": slice(0, 6)},
+            "follower": {"velocity": slice(15, 27), "all": slice(0, 27)}}
+STATE_SIZE = {"leader": 6, "follower": 27}
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot run; the message names the file and the key."""
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    agent_id: str          # "team{i}/leader" | "team{i}/follower{j}"
+    team: int
+    index: int             # 0 leader, j follower
+    role: str              # "leader" | "follower"
+    gains: dict            # kind -> path of the gain artifact
+
+    @property
+    def namespace(self) -> str:
+        return "/" + self.agent_id
+
+    @property
+    def node_name(self) -> str:
+        return self.agent_id.replace("/", "_")
+
+
+@dataclass
+class Scenario:
+    path: Path
+    text: str
+    cfg: dict
+    agents: list = field(default_factory=list)
+
+    # ---------------------------------------------------------------- accessors
+    @property
+    def name(self) -> str:
+        return str(self.cfg["name"])
+
+    @property
+    def duration(self) -> float:
+        return float(self.cfg["duration"])
+
+    @property
+    def control_period(self) -> float:
+        return 1.0 / float(self.cfg["rates"]["control"])
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.duration / self.control_period))
+
+    @property
+    def gain_kind(self) -> str:
+        return str(self.cfg["gains"]["kind"])
+
+    @property
+    def digest(self) -> str:
+        return hashlib.sha256(self.text.encode()).hexdigest()
+
+    def agent(self, agent_id: str) -> AgentSpec:
+        for a in self.agents:
+            if a.agent_id == agent_id:
+                return a
+        raise ScenarioError(f"{self.path}: no agent '{agent_id}' (agents: {', '.join(self.agent_ids)})")
+
+    @property
+    def agent_ids(self) -> list:
+        return [a.agent_id for a in self.agents]
+
+    def plan(self) -> FormationPlan:
+        return FormationPlan.from_config(copy.deepcopy(self.cfg["formation"]), load_tractor_trailer().d,
+                                         where=f"{self.path}: formation")
+
+    def initial_error(self, agent: AgentSpec) -> np.ndarray:
+        ie = self.cfg["initial_error"]
+        return np.asarray(ie["per_agent"].get(agent.agent_id, ie[agent.role]), float)
+
+    def initial_state(self, agent: AgentSpec, plan: FormationPlan | None = None) -> np.ndarray:
+        """The agent at its reference at t = 0 plus the configured initial error; bipeds standing
+        in the posture q* with V_h = 0."""
+        plan = plan or self.plan()
+        err = self.initial_error(agent)
+        if agent.role == "leader":
+            r = plan.leader_input(agent.team, 0.0)
+            return np.r_[r[:4] + err[:4], r[4:6] + err[4:6]]
+        r = plan.follower_input(agent.team, agent.index, 0.0)
+        return np.r_[load_biped().standing_posture, r[:3] + err, np.zeros(12)]
+
+    def topics(self) -> list:
+        """(topic, type) of every topic of the run (what the recorder records)."""
+        out = [("/clock", "rosgraph_msgs/msg/Clock"),
+               ("/formation/reference", "hybrid_team_msgs/msg/FormationReference")]
+        for a in self.agents:
+            out += [(f"/{a.agent_id}/state", "hybrid_team_msgs/msg/AgentState"),
+                    (f"/{a.agent_id}/injected", "hybrid_team_msgs/msg/InjectedTerms"),
+                    (f"/{a.agent_id}/command", "hybrid_team_msgs/msg/AgentCommand"),
+                    (f"/{a.agent_id}/diagnostics", "hybrid_team_msgs/msg/ControllerDiagnostics")]
+        return out
+
+    def with_overrides(self, **over) -> "Scenario":
+        """A copy with top-level values replaced (e.g. duration, gains kind), re-validated."""
+        cfg = copy.deepcopy(self.cfg)
+        for key, value in over.items():
+            if value is None:
+                continue
+            if key == "gain_kind":
+                cfg["gains"]["kind"] = value
+            elif key in ("duration", "seed", "name"):
+                cfg[key] = value
+            else:
+                raise ScenarioError(f"override {key!r}: not supported")
+        text = yaml.safe_dump(_public(cfg), sort_keys=False)
+        return _build(self.path, text, cfg)
+
+
+def _public(cfg: dict) -> dict:
+    return {k: v for k, v in cfg.items() if not k.startswith("_")}
+
+
+def _merge_defaults(cfg: dict, where: str) -> dict:
+    out = copy.deepcopy(cfg)
+    for key, dflt in DEFAULTS.items():
+        if isinstance(dflt, dict):
+            sub = out.get(key, {})
+            if sub is None:
+                sub = {}
+            if not isinstance(sub, dict):
+                raise ScenarioError(f"{where}: {key}: expected a mapping, got {type(sub).__name__}")
+            require_keys({**dflt, **sub}, list(dflt), f"{where}: {key}")  # unknown sub-keys
+            out[key] = {**copy.deepcopy(dflt), **sub}
+        else:
+            out.setdefault(key, dflt)
+    return out
+
+
+def _vector(where: str, value, size: int) -> list:
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ScenarioError(f"{where}: expected {size} numbers, got {value!r}") from None
+    if a.shape != (size,) or not np.all(np.isfinite(a)):
+        raise ScenarioError(f"{where}: expected {size} finite numbers, got {value!r}")
+    return a.tolist()
+
+
+def _resolve(base: Path, p) -> Path:
+    p = Path(str(p))
+    if p.is_absolute():
+        return p
+    for root in (base.parent, Path.cwd(), Path(__file__).resolve().parents[5]):
+        if (root / p).exists():
+            return (root / p).resolve()
+    return (base.parent / p).resolve()
+
+
+def _build(path: Path, text: str, cfg: dict) -> Scenario:
+    w = str(path)
+    try:
+        require_keys(cfg, [k for k in TOP_KEYS if k in cfg or TOP_KEYS[k]], w)
+    except ValueError as exc:
+        raise ScenarioError(str(exc)) from None
+    if cfg["version"] != FORMAT_VERSION:
+        raise ScenarioError(f"{w}: version: expected {FORMAT_VERSION}, got {cfg['version']!r}")
+    try:
+        cfg = _merge_defaults(cfg, w)
+        positive_scalar(f"{w}: duration", cfg["duration"])
+        rates = cfg["rates"]
+        rate = positive_scalar(f"{w}: rates.control", rates["control"])
+        h = positive_scalar(f"{w}: rates.integration_step", rates["integration_step"])
+        if h > 1.0 / rate + 1e-12:
+            raise ScenarioError(f"{w}: rates.integration_step: {h} s is longer than the control period {1 / rate} s")
+        sub = (1.0 / rate) / h
+        if abs(sub - round(sub)) > 1e-6:
+            raise ScenarioError(f"{w}: rates.integration_step: must divide the control period {1 / rate} s")
+        la = rates["reference_lookahead"]
+        if isinstance(la, bool) or not isinstance(la, int) or not 1 <= la <= 200:
+            raise ScenarioError(f"{w}: rates.reference_lookahead: expected an integer in 1..200, got {la!r}")
+        ls = cfg["lockstep"]
+        if ls["mode"] not in ("lockstep", "realtime"):
+            raise ScenarioError(f"{w}: lockstep.mode: expected 'lockstep' or 'realtime', got {ls['mode']!r}")
+        positive_scalar(f"{w}: lockstep.timeout", ls["timeout"])
+        positive_scalar(f"{w}: lockstep.start_timeout", ls["start_timeout"])
+        if isinstance(cfg["seed"], bool) or not isinstance(cfg["seed"], int) or cfg["seed"] < 0:
+            raise ScenarioError(f"{w}: seed: expected an integer >= 0, got {cfg['seed']!r}")
+        if not isinstance(cfg["plant"]["model_mismatch"], bool):
+            raise ScenarioError(f"{w}: plant.model_mismatch: expected true or false")
+        dist = cfg["disturbance"]
+        positive_scalar(f"{w}: disturbance.variance", dist["variance"], allow_zero=True)
+        for sect in ("disturbance", "coupling"):
+            if cfg[sect]["channels"] not in ("velocity", "all"):
+                raise ScenarioError(f"{w}: {sect}.channels: expected 'velocity' or 'all', got {cfg[sect]['channels']!r}")
+        if not isinstance(dist["steps"], list):
+            raise ScenarioError(f"{w}: disturbance.steps: expected a list")
+        for k, st in enumerate(dist["steps"]):
+            sw = f"{w}: disturbance.steps[{k}]"
+            require_keys(st, ["start", "end", "value"], sw)
+            a, b = float(st["start"]), float(st["end"])
+            if not (math.isfinite(a) and math.isfinite(b) and b > a >= 0):
+                raise ScenarioError(f"{sw}: expected 0 <= start < end, got {a}, {b}")
+            if not math.isfinite(float(st["value"])):
+                raise ScenarioError(f"{sw}.value: expected a finite number")
+        positive_scalar(f"{w}: coupling.gain", cfg["coupling"]["gain"], allow_zero=True)
+        ie = cfg["initial_error"]
+        ie["leader"] = _vector(f"{w}: initial_error.leader", ie["leader"], 6)
+        ie["follower"] = _vector(f"{w}: initial_error.follower", ie["follower"], 3)
+        if not isinstance(ie["per_agent"], dict):
+            raise ScenarioError(f"{w}: initial_error.per_agent: expected a mapping agent id -> vector")
+        pr = cfg["processes"]
+        app = pr["agents_per_process"]
+        if isinstance(app, bool) or not isinstance(app, int) or app < 1:
+            raise ScenarioError(f"{w}: processes.agents_per_process: expected an integer >= 1, got {app!r}")
+        if pr["simulators"] not in ("single", "per_team"):
+            raise ScenarioError(f"{w}: processes.simulators: expected 'single' or 'per_team', got {pr['simulators']!r}")
+        g = cfg["gains"]
+        require_keys(g, ["dir", "kind"], f"{w}: gains")
+        if g["kind"] not in ("hinf", "h2"):
+            raise ScenarioError(f"{w}: gains.kind: expected 'hinf' or 'h2', got {g['kind']!r}")
+        # the formation: validated by building it
+        plan = FormationPlan.from_config(copy.deepcopy(cfg["formation"]), load_tractor_trailer().d,
+                                         where=f"{w}: formation")
+    except ScenarioError:
+        raise
+    except ValueError as exc:
+        raise ScenarioError(str(exc)) from None
+    cfg["gains"]["dir"] = str(_resolve(path, cfg["gains"]["dir"]))
+    gdir = Path(cfg["gains"]["dir"])
+    agents = []
+    for i in range(1, plan.n_teams + 1):
+        for j in range(0, plan.n_followers(i) + 1):
+            role = "leader" if j == 0 else "follower"
+            aid = f"team{i}/leader" if j == 0 else f"team{i}/follower{j}"
+            agents.append(AgentSpec(aid, i, j, role, {k: str(gdir / f"{role}_{k}.npz") for k in ("hinf", "h2")}))
+    ids = {a.agent_id for a in agents}
+    for aid, vec in cfg["initial_error"]["per_agent"].items():
+        if aid not in ids:
+            raise ScenarioError(f"{w}: initial_error.per_agent.{aid}: no such agent")
+        role = "leader" if aid.endswith("/leader") else "follower"
+        cfg["initial_error"]["per_agent"][aid] = _vector(f"{w}: initial_error.per_agent.{aid}", vec,
+                                                         6 if role == "leader" else 3)
+    sc = Scenario(path, text, cfg, agents)
+    return sc
+
+
+def check_gains(sc: Scenario) -> None:
+    """Every agent's gain artifact exists, is readable, matches its role and the nominal model."""
+    from ..models.biped import Biped
+    from ..models.tractor_trailer import TractorTrailer
+    hashes = {"leader": TractorTrailer(load_tractor_trailer()).model_hash, "follower": Biped(load_biped()).model_hash}
+    seen = {}
+    for a in sc.agents:
+        p = a.gains[sc.gain_kind]
+        if p in seen:
+            continue
+        try:
+            art = load_artifact(p)
+        except ValueError as exc:
+            raise ScenarioError(f"{sc.path}: gains ({sc.gain_kind}) for {a.agent_id}: {exc}") from None
+        if str(art["agent_type"]) != a.role:
+            raise ScenarioError(f"{sc.path}: gains: {p} is a {art['agent_type']} design, {a.agent_id} is a {a.role}")
+        if str(art["model_hash"]) != hashes[a.role]:
+            raise ScenarioError(f"{sc.path}: gains: {p} was designed for another {a.role} model "
+                                "(stale gains: re-run `hybrid-team design`)")
+        seen[p] = True
+
+
+def load_scenario(path, check_gain_files: bool = True, text: str | None = None) -> Scenario:
+    """Read and validate a scenario file (or `text` as if read from `path`)."""
+    path = Path(path)
+    if text is None:
+        if not path.is_file():
+            raise ScenarioError(f"{path}: scenario file not found")
+        text = path.read_text()
+    try:
+        cfg = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ScenarioError(f"{path}: malformed YAML: {exc}") from None
+    if not isinstance(cfg, dict):
+        raise ScenarioError(f"{path}: expected a mapping at the top level")
+    sc = _build(path.resolve(), text, cfg)
+    if check_gain_files:
+        check_gains(sc)
+    return sc

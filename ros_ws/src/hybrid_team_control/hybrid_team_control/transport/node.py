@@ -1,0 +1,534 @@
+"""One small node API over two backends: rclpy (where ROS 2 is installed) or native Cyclone DDS
+with rmw_cyclonedds_cpp's wire conventions (topics `rt/<name>`, types `pkg::msg::dds_::Name_`,
+CDR, ROS 2 QoS, ROS_DOMAIN_ID and the Jazzy discovery-range variables).
+
+    node = create_node("agent_controller", namespace="/team1")
+    pub = node.create_publisher("hybrid_team_msgs/AgentCommand", "command", qos.STATE)
+    node.create_subscription("hybrid_team_msgs/AgentState", "state", on_state, qos.STATE)
+    while running: node.spin_once(0.1)
+
+Parameters: `--ros-args -p name:=value` (and `--params-file`, `-r __ns:=`/`__node:=`) override
+the `parameters` dict, which overrides the default given to `get_parameter`.
+"""
+from __future__ import annotations
+
+import math
+import os
+import re
+import sys
+import threading
+import time
+import warnings
+
+from . import idl, msg_defs
+from . import qos as qos_mod
+
+ENV_BACKEND = "HYBRID_TEAM_BACKEND"
+BACKENDS = ("rclpy", "dds")
+_SLICE = 0.05          # longest single DDS wait, so signals (Ctrl-C) are handled promptly
+
+
+class BackendUnavailable(RuntimeError):
+    """The requested transport backend cannot be used here."""
+
+
+# ---------------------------------------------------------------------------------------------
+# Backend selection, names, arguments
+
+_rclpy_error: list = []
+
+
+def rclpy_available() -> bool:
+    if not _rclpy_error:
+        try:
+            import rclpy  # noqa: F401
+            _rclpy_error.append(None)
+        except Exception as exc:  # ImportError, or a broken ROS 2 environment
+            _rclpy_error.append(exc)
+    return _rclpy_error[0] is None
+
+
+def select_backend(backend: str = "auto") -> str:
+    """'rclpy' or 'dds': an explicit `backend` wins, then $HYBRID_TEAM_BACKEND, then rclpy if it
+    imports. Raises BackendUnavailable if rclpy is forced but missing."""
+    source = "backend argument"
+    if backend in (None, "", "auto"):
+        backend, source = os.environ.get(ENV_BACKEND, "").strip().lower() or "auto", ENV_BACKEND
+    if backend == "auto":
+        return "rclpy" if rclpy_available() else "dds"
+    if backend not in BACKENDS:
+        raise ValueError(f"{source}: unknown transport backend {backend!r} (expected auto, rclpy or dds)")
+    if backend == "rclpy" and not rclpy_available():
+        raise BackendUnavailable(
+            f"transport backend 'rclpy' was requested ({source}) but rclpy cannot be imported "
+            f"({_rclpy_error[0]}). Source a ROS 2 Jazzy setup (source /opt/ros/jazzy/setup.bash) "
+            f"or use the native DDS backend ({ENV_BACKEND}=dds).")
+    return backend
+
+
+_TOKEN = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+
+def _check_name(name: str, what: str) -> str:
+    tokens = name.strip("/").split("/")
+    if (not name.startswith("/") or "//" in name or (name.endswith("/") and name != "/")
+            or (name != "/" and not all(_TOKEN.match(t) for t in tokens))):
+        raise ValueError(f"invalid {what} {name!r}")
+    return name
+
+
+def normalize_namespace(namespace: str | None) -> str:
+    ns = (namespace or "").strip()
+    ns = "/" + ns.strip("/") if ns.strip("/") else "/"
+    return _check_name(ns, "namespace")
+
+
+def resolve_topic(topic: str, namespace: str = "/", node_name: str = "") -> str:
+    """ROS 2 name resolution: '/abs' stays, 'rel' -> '<ns>/rel', '~/x' -> '<ns>/<node>/x'."""
+    ns = normalize_namespace(namespace)
+    base = ns.rstrip("/")
+    if topic.startswith("~"):
+        if topic not in ("~",) and not topic.startswith("~/"):
+            raise ValueError(f"invalid topic name {topic!r}")
+        topic = f"{base}/{node_name}{topic[1:]}"
+    elif not topic.startswith("/"):
+        topic = f"{base}/{topic}"
+    return _check_name(topic, "topic name")
+
+
+def _yaml_value(text: str):
+    import yaml
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError:
+        return text
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        out.update(_flatten(v, key + ".") if isinstance(v, dict) else {key: v})
+    return out
+
+
+def parse_ros_args(argv, node_name: str, namespace: str):
+    """(name, namespace, parameter overrides) from the `--ros-args` sections of argv, as rcl reads
+    them: `-p/--param n:=v`, `--params-file f`, `-r/--remap [node:]__node|__ns:=v`."""
+    import yaml
+    params, files, remaps = {}, [], {}
+    args, inside, i = list(argv or ()), False, 0
+    while i < len(args):
+        a = args[i]
+        if a == "--ros-args":
+            inside = True
+        elif a == "--" and inside:
+            inside = False
+        elif inside and a in ("-p", "--param", "-r", "--remap", "--params-file", "--log-level",
+                              "-e", "--enclave"):
+            if i + 1 >= len(args):
+                raise ValueError(f"--ros-args: {a} needs an argument")
+            value, i = args[i + 1], i + 1
+            if a in ("-p", "--param"):
+                name, sep, text = value.partition(":=")
+                if not sep:
+                    raise ValueError(f"--ros-args {a} {value!r}: expected name:=value")
+                params[name] = _yaml_value(text)
+            elif a in ("-r", "--remap"):
+                lhs, sep, rhs = value.partition(":=")
+                target, _, lhs = lhs.rpartition(":")
+                if sep and (not target or target == node_name):
+                    remaps[lhs] = rhs
+            elif a == "--params-file":
+                files.append(value)
+        i += 1
+    name = remaps.get("__node", remaps.get("__name", node_name))
+    namespace = remaps.get("__ns", namespace)
+    ns = normalize_namespace(namespace)
+    fq = f"{ns.rstrip('/')}/{name}"
+    merged = {}
+    for path in files:
+        with open(path) as fh:
+            doc = yaml.safe_load(fh) or {}
+        for key in ("/**", name, fq.lstrip("/"), fq):       # more specific entries win
+            section = doc.get(key)
+            if isinstance(section, dict):
+                merged.update(_flatten(section.get("ros__parameters") or {}))
+    merged.update(params)
+    return name, ns, merged
+
+
+def domain_id_from_env(env=None) -> int:
+    text = (env if env is not None else os.environ).get("ROS_DOMAIN_ID", "").strip()
+    if not text:
+        return 0
+    try:
+        did = int(text)
+    except ValueError:
+        raise ValueError(f"ROS_DOMAIN_ID={text!r} is not an integer") from None
+    if not 0 <= did <= 232:
+        raise ValueError(f"ROS_DOMAIN_ID={did} out of range 0..232")
+    return did
+
+
+def discovery_config(env=None) -> str | None:
+    """The Cyclone DDS configuration rmw_cyclonedds_cpp (Jazzy) builds from ROS_LOCALHOST_ONLY,
+    ROS_AUTOMATIC_DISCOVERY_RANGE and ROS_STATIC_PEERS, followed by $CYCLONEDDS_URI (which, coming
+    later, can still override it). None: nothing to add, Cyclone reads $CYCLONEDDS_URI itself."""
+    env = env if env is not None else os.environ
+    peers = [p.strip() for p in env.get("ROS_STATIC_PEERS", "").split(";") if p.strip()]
+    if env.get("ROS_LOCALHOST_ONLY", "").strip() == "1":
+        rng, peers = "LOCALHOST", []
+    else:
+        rng = env.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "").strip() or "SUBNET"
+        if rng not in ("OFF", "LOCALHOST", "SUBNET", "SYSTEM_DEFAULT"):
+            warnings.warn(f"ROS_AUTOMATIC_DISCOVERY_RANGE={rng!r} is invalid, assuming LOCALHOST")
+            rng = "LOCALHOST"
+    localhost = rng == "LOCALHOST"
+    no_multicast = rng in ("LOCALHOST", "OFF")
+    use_peers = rng in ("LOCALHOST", "SUBNET") and (localhost or peers)
+    if rng == "SYSTEM_DEFAULT" or not (no_multicast or use_peers):
+        return None
+    xml = "<CycloneDDS><Domain>"
+    if no_multicast:
+        xml += "<General><AllowMulticast>false</AllowMulticast></General>"
+    if rng == "OFF":
+        xml += (f"<Discovery><ParticipantIndex>none</ParticipantIndex>"
+                f"<Tag>ros_discovery_off_{os.getpid()}</Tag>")
+    else:
+        xml += "<Discovery><ParticipantIndex>auto</ParticipantIndex>"
+        xml += "<MaxAutoParticipantIndex>32</MaxAutoParticipantIndex>"
+    if use_peers:
+        xml += "<Peers>" + ('<Peer address="localhost"/>' if localhost else "")
+        xml += "".join(f'<Peer address="{p}"/>' for p in (peers if rng != "OFF" else []))
+        xml += "</Peers>"
+    xml += "</Discovery></Domain></CycloneDDS>,"
+    return xml + env.get("CYCLONEDDS_URI", "")
+
+
+def _type_name(t) -> str:
+    return msg_defs.normalize(t) if isinstance(t, str) else idl.ros_type_name(t)
+
+
+def create_node(name: str, namespace: str = "", backend: str = "auto", parameters: dict | None = None,
+                args=None, domain_id: int | None = None):
+    """A node of the selected backend (see select_backend). `args`: command line to read
+    `--ros-args` from (default sys.argv); `domain_id`: overrides $ROS_DOMAIN_ID."""
+    chosen = select_backend(backend)
+    cls = RclpyNode if chosen == "rclpy" else DdsNode
+    return cls(name, namespace, dict(parameters or {}), args, domain_id)
+
+
+# ---------------------------------------------------------------------------------------------
+# Native Cyclone DDS backend
+
+class _Domain:
+    """One DomainParticipant per process and domain, shared by all DDS nodes (composition)."""
+    _all: dict = {}
+    _lock = threading.Lock()
+
+    def __init__(self, domain_id: int):
+        from cyclonedds.domain import Domain, DomainParticipant
+        from cyclonedds.qos import Policy, Qos
+        from cyclonedds.core import DDSException
+        config = discovery_config()
+        try:
+            self.domain = Domain(domain_id, config) if config is not None else None
+            self.participant = DomainParticipant(domain_id, qos=Qos(Policy.Userdata(b"enclave=/;")))
+        except DDSException as exc:
+            hint = (" With localhost-only discovery (as rmw_cyclonedds_cpp configures it) a host has"
+                    " room for 32 participants (processes) per domain: compose nodes into fewer"
+                    " processes or raise <MaxAutoParticipantIndex> via CYCLONEDDS_URI."
+                    if config and "ParticipantIndex>auto" in config else "")
+            raise RuntimeError(f"cannot join DDS domain {domain_id}: {exc}.{hint}") from exc
+        self.domain_id, self.topics, self.refs = domain_id, {}, 0
+
+    @classmethod
+    def acquire(cls, domain_id: int) -> "_Domain":
+        with cls._lock:
+            d = cls._all.get(domain_id) or cls._all.setdefault(domain_id, cls(domain_id))
+            d.refs += 1
+            return d
+
+    def release(self):
+        with self._lock:
+            self.refs -= 1
+            if self.refs == 0:
+                del self._all[self.domain_id]
+                self.topics.clear()
+                _delete(self.participant)
+                if self.domain is not None:
+                    _delete(self.domain)
+
+    def topic(self, dds_topic: str, cls):
+        from cyclonedds.topic import Topic
+        with self._lock:
+            key = (dds_topic, cls)
+            if key not in self.topics:
+                self.topics[key] = Topic(self.participant, dds_topic, cls)
+            return self.topics[key]
+
+
+def _delete(entity):
+    entity.__del__()     # cyclonedds deletes on __del__; calling it twice is a no-op
+
+
+class DdsPublisher:
+    def __init__(self, node, type_name: str, topic: str, qos):
+        from cyclonedds.pub import DataWriter
+        self.type_name, self.topic = type_name, topic
+        self.msg_type = idl.message_type(type_name)
+        dds_topic = node._domain.topic(msg_defs.dds_topic_name(topic), self.msg_type)
+        self._writer = DataWriter(node._domain.participant, dds_topic, qos_mod.to_dds(qos))
+        self.publish = self._writer.write
+
+    def matched_count(self) -> int:
+        return self._writer.get_publication_matched_status().current_count
+
+    def destroy(self):
+        _delete(self._writer)
+
+
+class DdsSubscription:
+    def __init__(self, node, type_name: str, topic: str, callback, qos):
+        from cyclonedds.core import ReadCondition, SampleState, ViewState, InstanceState
+        from cyclonedds.sub import DataReader
+        self.type_name, self.topic, self.callback = type_name, topic, callback
+        self.msg_type = idl.message_type(type_name)
+        p = qos_mod.as_profile(qos)
+        dds_topic = node._domain.topic(msg_defs.dds_topic_name(topic), self.msg_type)
+        self._reader = DataReader(node._domain.participant, dds_topic, qos_mod.to_dds(p))
+        self._cond = ReadCondition(self._reader, SampleState.Any | ViewState.Any | InstanceState.Any)
+        self._n = p.depth if p.history == "keep_last" else 256
+
+    def take(self) -> int:
+        """Take every sample; run the callback on the valid ones. Returns the number run."""
+        ran = 0
+        for s in self._reader.take(N=self._n):
+            info = getattr(s, "sample_info", None)
+            if info is None or not info.valid_data or not isinstance(s, self.msg_type):
+                continue                                  # InvalidSample: instance state change
+            self.callback(s)
+            ran += 1
+        return ran
+
+    def matched_count(self) -> int:
+        return self._reader.get_subscription_matched_status().current_count
+
+    def destroy(self):
+        _delete(self._cond)
+        _delete(self._reader)
+
+
+class Timer:
+    """Wall-clock timer fired from spin_once."""
+
+    def __init__(self, period_sec: float, callback):
+        if not period_sec > 0:
+            raise ValueError(f"timer period {period_sec!r} must be > 0")
+        self.period, self.callback = float(period_sec), callback
+        self.next = time.monotonic() + self.period
+        self.cancelled = False
+
+    def cancel(self):
+        self.cancelled = True
+
+
+class DdsNode:
+    backend = "dds"
+
+    def __init__(self, name: str, namespace: str, parameters: dict, args, domain_id):
+        from cyclonedds.core import WaitSet
+        self.name, self.namespace, overrides = parse_ros_args(
+            sys.argv if args is None else args, name, namespace)
+        if not _TOKEN.match(self.name):
+            raise ValueError(f"invalid node name {self.name!r}")
+        self._params = {**parameters, **overrides}
+        self.domain_id = domain_id_from_env() if domain_id is None else int(domain_id)
+        self._domain = _Domain.acquire(self.domain_id)
+        self._waitset = WaitSet(self._domain.participant)
+        self._pubs, self._subs, self._timers = [], [], []
+        self._destroyed = False
+
+    @property
+    def fully_qualified_name(self) -> str:
+        return f"{self.namespace.rstrip('/')}/{self.name}"
+
+    def message_type(self, type_name):
+        return idl.message_type(_type_name(type_name))
+
+    def resolve_topic(self, topic: str) -> str:
+        return resolve_topic(topic, self.namespace, self.name)
+
+    def create_publisher(self, type_name, topic: str, qos=qos_mod.STATE) -> DdsPublisher:
+        pub = DdsPublisher(self, _type_name(type_name), self.resolve_topic(topic), qos)
+        self._pubs.append(pub)
+        return pub
+
+    def create_subscription(self, type_name, topic: str, callback, qos=qos_mod.STATE) -> DdsSubscription:
+        sub = DdsSubscription(self, _type_name(type_name), self.resolve_topic(topic), callback, qos)
+        self._waitset.attach(sub._cond)
+        self._subs.append(sub)
+        return sub
+
+    def create_timer(self, period_sec: float, callback) -> Timer:
+        t = Timer(period_sec, callback)
+        self._timers.append(t)
+        return t
+
+    def _fire_timers(self) -> int:
+        ran, now = 0, time.monotonic()
+        for t in list(self._timers):
+            if t.cancelled:
+                self._timers.remove(t)
+            elif now >= t.next:
+                t.next += t.period
+                if t.next <= now:                         # fell behind: skip missed periods
+                    t.next = now + t.period
+                t.callback()
+                ran += 1
+        return ran
+
+    def spin_once(self, timeout_sec: float | None = None) -> int:
+        """Wait up to timeout_sec (None: until something happens) for data or a due timer, then
+        run the callbacks of all ready subscriptions and due timers. Returns how many ran."""
+        deadline = math.inf if timeout_sec is None else time.monotonic() + max(0.0, timeout_sec)
+        wait, take = self._waitset.wait, [s.take for s in self._subs]
+        while True:
+            now = time.monotonic()
+            limit = min([deadline] + [t.next for t in self._timers if not t.cancelled])
+            ran = 0
+            if take and wait(int(min(max(limit - now, 0.0), _SLICE) * 1e9)) > 0:
+                for f in take:
+                    ran += f()
+            elif not take and limit > now:
+                time.sleep(min(limit - now, _SLICE))
+            if self._timers:
+                ran += self._fire_timers()
+            if ran or time.monotonic() >= deadline:
+                return ran
+
+    def wait_for(self, predicate, timeout_sec: float) -> bool:
+        """Spin until predicate() is true (True) or timeout_sec passes (False)."""
+        end = time.monotonic() + timeout_sec
+        while not predicate():
+            left = end - time.monotonic()
+            if left <= 0:
+                return bool(predicate())
+            self.spin_once(min(left, 0.01))
+        return True
+
+    def get_parameter(self, name: str, default=None):
+        return self._params.get(name, default)
+
+    def destroy(self):
+        if self._destroyed:
+            return
+        self._destroyed = True
+        for s in self._subs:
+            self._waitset.detach(s._cond)
+            s.destroy()
+        for p in self._pubs:
+            p.destroy()
+        self._subs, self._pubs, self._timers = [], [], []
+        _delete(self._waitset)
+        self._domain.release()
+
+
+# ---------------------------------------------------------------------------------------------
+# rclpy backend (cannot be exercised on machines without ROS 2)
+
+class _RclpyPublisher:
+    def __init__(self, pub):
+        self._pub = pub
+        self.publish = pub.publish
+
+    def matched_count(self) -> int:
+        return self._pub.get_subscription_count()
+
+
+class _RclpySubscription:
+    def __init__(self, sub):
+        self._sub = sub
+
+    def matched_count(self) -> int:
+        return self._sub.get_publisher_count()
+
+
+class RclpyNode:
+    backend = "rclpy"
+
+    def __init__(self, name: str, namespace: str, parameters: dict, args, domain_id):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        if not rclpy.ok():
+            rclpy.init(args=args, domain_id=domain_id)
+            cli_args = None
+        else:
+            cli_args = list(args) if args is not None else None
+        self._node = rclpy.create_node(name, namespace=normalize_namespace(namespace),
+                                       cli_args=cli_args)
+        self.name, self.namespace = self._node.get_name(), self._node.get_namespace()
+        self.domain_id = self._node.context.get_domain_id()
+        self._params = parameters
+        self._executor = SingleThreadedExecutor(context=self._node.context)
+        self._executor.add_node(self._node)
+        self._ran = 0
+
+    @property
+    def fully_qualified_name(self) -> str:
+        return self._node.get_fully_qualified_name()
+
+    def message_type(self, type_name):
+        return idl.rosidl_message_type(_type_name(type_name))
+
+    def resolve_topic(self, topic: str) -> str:
+        return resolve_topic(topic, self.namespace, self.name)
+
+    def _counted(self, callback):
+        def run(*a):
+            self._ran += 1
+            callback(*a)
+        return run
+
+    def create_publisher(self, type_name, topic: str, qos=qos_mod.STATE):
+        return _RclpyPublisher(self._node.create_publisher(
+            self.message_type(type_name), topic, qos_mod.to_rclpy(qos)))
+
+    def create_subscription(self, type_name, topic: str, callback, qos=qos_mod.STATE):
+        return _RclpySubscription(self._node.create_subscription(
+            self.message_type(type_name), topic, self._counted(callback), qos_mod.to_rclpy(qos)))
+
+    def create_timer(self, period_sec: float, callback):
+        return self._node.create_timer(period_sec, self._counted(callback))
+
+    def spin_once(self, timeout_sec: float | None = None) -> int:
+        # rclpy's spin_once runs at most one callback: keep going without waiting while work is ready
+        start = self._ran
+        self._executor.spin_once(timeout_sec=timeout_sec)
+        last = start
+        while self._ran != last:
+            last = self._ran
+            self._executor.spin_once(timeout_sec=0)
+        return self._ran - start
+
+    wait_for = DdsNode.wait_for
+
+    def get_parameter(self, name: str, default=None):
+        if not self._node.has_parameter(name):
+            value = self._params.get(name, default)
+            if isinstance(value, tuple):
+                value = list(value)
+            if value is None:
+                from rcl_interfaces.msg import ParameterDescriptor
+                self._node.declare_parameter(name, None, ParameterDescriptor(dynamic_typing=True))
+            else:
+                self._node.declare_parameter(name, value)
+        return self._node.get_parameter(name).value
+
+    def destroy(self):
+        if self._node is not None:
+            self._executor.remove_node(self._node)
+            self._node.destroy_node()
+            self._executor.shutdown()
+            self._node = None

@@ -1,0 +1,81 @@
+"""Backend-neutral QoS profiles with ROS 2 meaning, and their cyclonedds / rclpy forms.
+
+`to_dds` follows rmw_cyclonedds_cpp's create_readwrite_qos (reliable with infinite blocking time,
+transient-local with a matching durability service, automatic liveliness, no auto-dispose) and
+adds XCDR1-only data representation.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class QosProfile:
+    reliability: str = "reliable"      # "reliable" | "best_effort"
+    durability: str = "volatile"       # "volatile" | "transient_local"
+    history: str = "keep_last"         # "keep_last" | "keep_all"
+    depth: int = 10
+
+    def __post_init__(self):
+        if self.reliability not in ("reliable", "best_effort"):
+            raise ValueError(f"reliability {self.reliability!r}")
+        if self.durability not in ("volatile", "transient_local"):
+            raise ValueError(f"durability {self.durability!r}")
+        if self.history not in ("keep_last", "keep_all"):
+            raise ValueError(f"history {self.history!r}")
+        if self.history == "keep_last" and self.depth < 1:
+            raise ValueError(f"depth {self.depth} must be >= 1 for keep_last")
+
+
+STATE = QosProfile()                                                   # = rmw_qos_profile_default
+LATCHED = QosProfile(durability="transient_local", depth=1)            # /formation/reference
+CLOCK = QosProfile(reliability="best_effort", depth=1)                 # = rclcpp::ClockQoS (readers)
+CLOCK_PUBLISHER = QosProfile(depth=1)                                  # reliable: matches both
+
+
+def as_profile(qos) -> QosProfile:
+    """QosProfile, an int depth (ROS 2 shorthand), or None (STATE)."""
+    if qos is None:
+        return STATE
+    if isinstance(qos, QosProfile):
+        return qos
+    if isinstance(qos, int) and not isinstance(qos, bool):
+        return QosProfile(depth=qos)
+    raise TypeError(f"expected a transport.qos.QosProfile or a depth, got {qos!r}")
+
+
+def to_dds(qos):
+    """cyclonedds.qos.Qos for readers and writers."""
+    from cyclonedds.qos import Policy, Qos
+    from cyclonedds.util import duration
+    p = as_profile(qos)
+    history = (Policy.History.KeepLast(p.depth) if p.history == "keep_last"
+               else Policy.History.KeepAll)
+    policies = [
+        history,
+        Policy.Reliability.Reliable(max_blocking_time=duration(infinite=True))
+        if p.reliability == "reliable" else Policy.Reliability.BestEffort,
+        Policy.Liveliness.Automatic(lease_duration=duration(infinite=True)),
+        Policy.WriterDataLifecycle(autodispose=False),
+        Policy.DataRepresentation(use_cdrv0_representation=True),
+    ]
+    if p.durability == "transient_local":
+        policies += [Policy.Durability.TransientLocal,
+                     Policy.DurabilityService(cleanup_delay=0, history=history, max_samples=-1,
+                                              max_instances=-1, max_samples_per_instance=-1)]
+    else:
+        policies.append(Policy.Durability.Volatile)
+    return Qos(*policies)
+
+
+def to_rclpy(qos):
+    """rclpy.qos.QoSProfile."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    p = as_profile(qos)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST if p.history == "keep_last" else HistoryPolicy.KEEP_ALL,
+        depth=p.depth,
+        reliability=(ReliabilityPolicy.RELIABLE if p.reliability == "reliable"
+                     else ReliabilityPolicy.BEST_EFFORT),
+        durability=(DurabilityPolicy.TRANSIENT_LOCAL if p.durability == "transient_local"
+                    else DurabilityPolicy.VOLATILE))

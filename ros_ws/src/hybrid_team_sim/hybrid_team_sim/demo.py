@@ -1,0 +1,82 @@
+"""`hybrid-team demo` — the main job: the paper's scenario (Section VI) as the distributed node set
+over DDS with the precomputed gains, recorded to MCAP, then metrics, figures and report.md.
+
+By default both controllers run with the same seed (H-infinity, then H2, Remark 5), one after the
+other; `--controller` picks one, `--duration` shortens the run, `--scenario` takes another file.
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from hybrid_team_control.runtime.scenario import ScenarioError, load_scenario
+
+DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "hybrid_team_control" / "scenarios" / "paper.yaml"
+
+
+def default_scenario() -> Path:
+    if DEFAULT_SCENARIO.is_file():
+        return DEFAULT_SCENARIO
+    try:                                       # installed by colcon
+        from ament_index_python.packages import get_package_share_directory
+        return Path(get_package_share_directory("hybrid_team_control")) / "scenarios" / "paper.yaml"
+    except Exception as exc:                   # noqa: BLE001
+        raise ScenarioError(f"the shipped paper scenario was not found ({DEFAULT_SCENARIO})") from exc
+
+
+def run_demo(out_dir, controller: str = "both", duration: float | None = None, scenario=None,
+             domain_id: int | None = None, log=print) -> dict:
+    from .launcher import launch
+    from .report.report import main as report_main
+
+    scen = Path(scenario) if scenario else default_scenario()
+    load_scenario(scen)                        # refuse a bad file (or missing gains) before anything runs
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    kinds = ["hinf", "h2"] if controller == "both" else [controller]
+    bags, results = [], {}
+    for kind in kinds:
+        bag = out / f"{kind}.mcap"
+        if bag.exists():
+            bag.unlink()
+        log(f"[demo] {kind}: launching the node set of {scen.name} (duration "
+            f"{duration if duration else 'from the scenario'} s) ...")
+        t0 = time.perf_counter()
+        res = launch(scen, record=str(bag), gain_kind=kind, duration=duration, out_dir=out,
+                     domain_id=domain_id, log=log)
+        s = res["summary"] or {}
+        results[kind] = {"bag": str(bag), "wall_s": time.perf_counter() - t0, "summary": s, "died": res["died"]}
+        if not s.get("completed"):
+            raise RuntimeError(f"{kind} run did not complete: {res['died'] or 'simulator stopped'}")
+        bags.append(str(bag))
+    log("[demo] computing metrics and figures from the recorded MCAP ...")
+    from hybrid_team_control.runtime.scenario import load_scenario as _ls
+    gdir = _ls(scen, check_gain_files=False).cfg["gains"]["dir"]
+    rc = report_main([*bags, "--out", str(out), "--labels", *kinds, "--gains-dir", gdir])
+    if rc != 0:
+        raise RuntimeError(f"report failed (exit {rc})")
+    (out / "demo.json").write_text(json.dumps(results, indent=1))
+    log(f"[demo] done: {out / 'report.md'}, {out / 'metrics.json'}, " + ", ".join(bags))
+    return results
+
+
+def main(argv=None) -> int:
+    import argparse
+    import sys
+    ap = argparse.ArgumentParser(prog="hybrid-team demo", description=__doc__.splitlines()[0])
+    ap.add_argument("--controller", choices=("hinf", "h2", "both"), default="both")
+    ap.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's 170 s)")
+    ap.add_argument("--scenario", default=None, help="scenario YAML (default: the shipped paper scenario)")
+    ap.add_argument("--out", default="out/demo", help="output directory [out/demo]")
+    ap.add_argument("--domain-id", type=int, default=None)
+    a = ap.parse_args(argv)
+    try:
+        run_demo(a.out, a.controller, a.duration, a.scenario, a.domain_id)
+    except ScenarioError as exc:
+        print(f"hybrid-team demo: error: {exc}", file=sys.stderr)
+        return 2
+    except RuntimeError as exc:
+        print(f"hybrid-team demo: error: {exc}", file=sys.stderr)
+        return 1
+    return 0

@@ -1,0 +1,202 @@
+"""`hybrid-team launch SCENARIO.yaml --record OUT.mcap`: the scenario's node set as separate OS
+processes over DDS, without ROS 2 — the same set the ROS 2 launch file builds from the same YAML.
+
+Order: the plant simulator (waits for a go), recorder, leader_reference and the agent controllers
+(`processes.agents_per_process` per process); every node prints READY once its endpoints are
+matched; only then the simulator gets 'start' (no start-up race). A node that dies is reported
+(the lock-step simulator holds its last command and counts misses); at the end, or on Ctrl-C,
+every process is stopped with SIGINT, then SIGKILL after a grace period.
+"""
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from hybrid_team_control.runtime.node_set import node_set
+from hybrid_team_control.runtime.scenario import Scenario, ScenarioError, load_scenario
+
+PY = sys.executable
+
+
+@dataclass
+class Proc:
+    name: str
+    argv: list
+    popen: subprocess.Popen | None = None
+    ready: threading.Event = field(default_factory=threading.Event)
+    lines: list = field(default_factory=list)
+    reported: bool = False
+    expected_exit: bool = False
+
+
+def node_commands(sc: Scenario, scenario_file: str, record: str | None, gain_kind: str | None = None) -> list:
+    """(name, argv) of every process of the node set (runtime.node_set: the launch file's set too)."""
+    return [(n.name, [PY, "-m", n.module, *n.arguments]) for n in node_set(sc, scenario_file, record, gain_kind)]
+
+
+def node_environment(localhost: bool | None = None, domain_id: int | None = None) -> dict:
+    env = dict(os.environ)
+    if domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(domain_id)
+    if localhost or (localhost is None and "ROS_LOCALHOST_ONLY" not in env
+                     and "ROS_AUTOMATIC_DISCOVERY_RANGE" not in env and "CYCLONEDDS_URI" not in env):
+        env["ROS_LOCALHOST_ONLY"] = "1"
+    env.setdefault("OMP_NUM_THREADS", "1")
+    env.setdefault("OPENBLAS_NUM_THREADS", "1")
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+class Launch:
+    def __init__(self, sc: Scenario, scenario_file: str, record: str | None = None, gain_kind: str | None = None,
+                 env: dict | None = None, log=print, echo_prefixes=("plant_simulator",)):
+        self.sc, self.file, self.record = sc, scenario_file, record
+        self.procs = [Proc(n, a) for n, a in node_commands(sc, scenario_file, record, gain_kind)]
+        self.env = env or node_environment()
+        self.log = log
+        self.echo_prefixes = echo_prefixes
+        self.summary = None
+        self.died = []
+
+    def _reader(self, p: Proc, stream, is_err: bool):
+        for line in iter(stream.readline, ""):
+            line = line.rstrip("\n")
+            p.lines.append(line)
+            if len(p.lines) > 400:
+                del p.lines[:200]
+            if line.startswith("READY"):
+                p.ready.set()
+            elif line.startswith("SUMMARY "):
+                try:
+                    self.summary = json.loads(line[8:])
+                except ValueError:
+                    pass
+            elif any(p.name.startswith(x) for x in self.echo_prefixes) or is_err and "Traceback" in line:
+                self.log(f"[{p.name}] {line}")
+        stream.close()
+
+    def _start(self, p: Proc):
+        p.popen = subprocess.Popen(p.argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                   text=True, env=self.env, start_new_session=True)
+        for stream, err in ((p.popen.stdout, False), (p.popen.stderr, True)):
+            threading.Thread(target=self._reader, args=(p, stream, err), daemon=True).start()
+
+    def _check_deaths(self):
+        for p in self.procs:
+            if p.popen and p.popen.poll() is not None and not p.reported and not p.expected_exit:
+                p.reported = True
+                self.died.append((p.name, p.popen.returncode))
+                tail = "\n    ".join(p.lines[-8:])
+                self.log(f"launch: node {p.name} died (exit {p.popen.returncode})" + (f":\n    {tail}" if tail else ""))
+
+    def stop(self, grace: float = 5.0):
+        alive = [p for p in self.procs if p.popen and p.popen.poll() is None]
+        for p in alive:
+            p.expected_exit = True
+            try:
+                os.killpg(p.popen.pid, signal.SIGINT)
+            except ProcessLookupError:
+                pass
+        t_end = time.monotonic() + grace
+        for p in alive:
+            try:
+                p.popen.wait(max(0.1, t_end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                self.log(f"launch: {p.name} did not stop on SIGINT; killing")
+                os.killpg(p.popen.pid, signal.SIGKILL)
+                p.popen.wait()
+
+    def run(self, ready_timeout: float = 120.0) -> dict:
+        sims = [p for p in self.procs if p.name.startswith("plant_simulator")]
+        interrupted = {"flag": False}
+        prev = signal.signal(signal.SIGINT, lambda *_: interrupted.__setitem__("flag", True))
+        try:
+            t0 = time.monotonic()
+            for p in self.procs:
+                self._start(p)
+            self.log(f"launch: {len(self.procs)} processes started; waiting for every node's endpoints to match ...")
+            while not all(p.ready.is_set() for p in self.procs):
+                self._check_deaths()
+                if self.died or interrupted["flag"]:
+                    raise RuntimeError("a node died before the start" if self.died else "interrupted")
+                if time.monotonic() - t0 > ready_timeout:
+                    late = [p.name for p in self.procs if not p.ready.is_set()]
+                    raise RuntimeError(f"nodes not matched after {ready_timeout:.0f} s: {', '.join(late)}")
+                time.sleep(0.05)
+            self.log(f"launch: all {len(self.procs)} nodes matched after {time.monotonic() - t0:.1f} s; starting the simulation")
+            for p in sims:
+                p.popen.stdin.write("start\n")
+                p.popen.stdin.flush()
+            while any(p.popen.poll() is None for p in sims):
+                if interrupted["flag"]:
+                    self.log("launch: interrupted; stopping all nodes")
+                    break
+                self._check_deaths()
+                time.sleep(0.05)
+            for p in sims:
+                p.expected_exit = p.popen.poll() is not None and p.popen.returncode == 0
+            self._check_deaths()
+            time.sleep(0.3)                      # recorder: let the last samples arrive
+        finally:
+            self.stop()
+            signal.signal(signal.SIGINT, prev)
+        return {"summary": self.summary, "died": self.died, "interrupted": interrupted["flag"],
+                "exit_codes": {p.name: p.popen.returncode for p in self.procs if p.popen}}
+
+
+def launch(scenario_file, record=None, gain_kind=None, duration=None, out_dir=None, domain_id=None,
+           localhost=None, log=print) -> dict:
+    """Validate, write the effective scenario, run the node set; returns the launch result."""
+    sc = load_scenario(scenario_file)
+    if gain_kind or duration:
+        sc = sc.with_overrides(gain_kind=gain_kind, duration=duration)
+        from hybrid_team_control.runtime.scenario import check_gains
+        check_gains(sc)
+    if out_dir is None and record is None:
+        import tempfile
+        out_dir = tempfile.mkdtemp(prefix="hybrid-team-launch-")
+    out = Path(out_dir or Path(record).parent)
+    out.mkdir(parents=True, exist_ok=True)
+    eff = out / (Path(record).stem + ".scenario.yaml" if record else "scenario.effective.yaml")
+    import yaml
+    cfg = {k: v for k, v in sc.cfg.items()}
+    eff.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    load_scenario(eff)                            # the file the nodes read is valid as written
+    res = Launch(sc, str(eff), record, env=node_environment(localhost, domain_id), log=log).run()
+    res["scenario_file"] = str(eff)
+    res["record"] = record
+    return res
+
+
+def main(argv=None) -> int:
+    import argparse
+    ap = argparse.ArgumentParser(prog="hybrid-team launch", description=__doc__.splitlines()[0])
+    ap.add_argument("scenario")
+    ap.add_argument("--record", help="MCAP file to record every topic to")
+    ap.add_argument("--gains", choices=("hinf", "h2"), help="override the scenario's gains.kind")
+    ap.add_argument("--duration", type=float, help="override the scenario's duration [s]")
+    ap.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for the node set")
+    ap.add_argument("--localhost", action=argparse.BooleanOptionalAction, default=None,
+                    help="restrict DDS discovery to this host (default: yes, unless ROS_* / CYCLONEDDS_URI say otherwise)")
+    a = ap.parse_args(argv)
+    try:
+        res = launch(a.scenario, a.record, a.gains, a.duration, domain_id=a.domain_id, localhost=a.localhost)
+    except ScenarioError as exc:
+        print(f"hybrid-team launch: error: {exc}", file=sys.stderr)
+        return 2
+    except RuntimeError as exc:
+        print(f"hybrid-team launch: error: {exc}", file=sys.stderr)
+        return 1
+    s = res["summary"] or {}
+    print(f"launch: done: {s.get('steps', 0)} steps, real-time factor {s.get('real_time_factor', 0):.2f}, "
+          f"misses {sum((s.get('misses') or {}).values())}, died {res['died'] or 'none'}"
+          + (f"; recorded {res['record']}" if res["record"] else ""))
+    return 0 if s.get("completed") and not res["died"] else 1

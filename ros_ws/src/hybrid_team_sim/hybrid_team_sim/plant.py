@@ -1,0 +1,124 @@
+"""The plant simulator's physics as a pure class: every agent's true plant (25)/(26) under
+zero-order-hold torques, the external disturbance v and the co-channel coupling
+sum_k f_{j,k,i}(X_j) X_k among agents that communicate (Assumption III.A.3: leaders across teams,
+followers within a team), f(X) = gain diag(X) (Section VI).
+
+Per control step [t_k, t_k+1): the torque, the disturbance sample and the coupling term (from the
+states at t_k) are held; each plant is integrated with classical RK4 at `integration_step` (N23).
+Random numbers come from one generator per agent seeded by (seed, team, index), so a run split
+over several simulator processes draws exactly what the single simulator draws.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from hybrid_team_control.models.biped import Biped
+from hybrid_team_control.models.params import load_biped, load_tractor_trailer
+from hybrid_team_control.models.tractor_trailer import TractorTrailer
+from hybrid_team_control.runtime.scenario import CHANNELS, STATE_SIZE, Scenario
+
+TORQUE_SIZE = {"leader": 2, "follower": 12}
+
+
+def coupled_with(agent, other) -> bool:
+    """Assumption III.A.3: leaders of different teams; followers of the same team."""
+    if agent.agent_id == other.agent_id or agent.role != other.role:
+        return False
+    return agent.role == "leader" or agent.team == other.team
+
+
+class PlantSimulator:
+    def __init__(self, scenario: Scenario, agent_ids=None):
+        self.sc = scenario
+        cfg = scenario.cfg
+        true = bool(cfg["plant"]["model_mismatch"])
+        self.models = {"leader": TractorTrailer(load_tractor_trailer(true_plant=true)),
+                       "follower": Biped(load_biped(true_plant=true))}
+        ids = scenario.agent_ids if agent_ids is None else list(agent_ids)
+        self.agents = [scenario.agent(a) for a in ids]            # simulated here
+        plan = scenario.plan()
+        self.X = {a.agent_id: scenario.initial_state(a, plan) for a in self.agents}
+        self.U = {a.agent_id: np.zeros(TORQUE_SIZE[a.role]) for a in self.agents}
+        self.rng = {a.agent_id: np.random.default_rng([int(cfg["seed"]), a.team, a.index]) for a in self.agents}
+        self.dt = scenario.control_period
+        self.h = float(cfg["rates"]["integration_step"])
+        self.substeps = int(round(self.dt / self.h))
+        self.k = 0
+        self.failed = {}                      # agent id -> reason (state frozen)
+        d = cfg["disturbance"]
+        self.sigma = math.sqrt(float(d["variance"]))
+        self.steps = [(float(s["start"]), float(s["end"]), float(s["value"])) for s in d["steps"]]
+        self.dist_ch = {r: CHANNELS[r][d["channels"]] for r in CHANNELS}
+        c = cfg["coupling"]
+        self.gain = float(c["gain"])
+        self.coup_ch = {r: CHANNELS[r][c["channels"]] for r in CHANNELS}
+        # coupling partners among all agents of the scenario (some may live in another simulator)
+        self.partners = {a.agent_id: [o.agent_id for o in scenario.agents if coupled_with(a, o)] for a in self.agents}
+        self.external = {}                    # states of partners simulated elsewhere (per-team split)
+
+    @property
+    def t(self) -> float:
+        return self.k * self.dt
+
+    def needs_external(self) -> list:
+        """Partner agents whose state this simulator does not integrate."""
+        mine = set(self.X)
+        return sorted({p for ps in self.partners.values() for p in ps if p not in mine})
+
+    def set_command(self, agent_id: str, U) -> None:
+        self.U[agent_id] = np.asarray(U, float)
+
+    def state_of(self, agent_id: str) -> np.ndarray:
+        return self.X[agent_id] if agent_id in self.X else self.external[agent_id]
+
+    def exogenous(self) -> dict:
+        """agent id -> (disturbance v, coupling term) for the step starting at t_k (drawn once)."""
+        t = self.t
+        load = sum(v for a, b, v in self.steps if a <= t < b)
+        out = {}
+        for a in self.agents:
+            n = STATE_SIZE[a.role]
+            v = np.zeros(n)
+            ch = self.dist_ch[a.role]
+            width = len(range(*ch.indices(n)))
+            noise = self.rng[a.agent_id].standard_normal(width)   # drawn every step (split-invariant)
+            v[ch] = self.sigma * noise + load
+            c = np.zeros(n)
+            if self.gain and self.partners[a.agent_id]:
+                cc = self.coup_ch[a.role]
+                X = self.X[a.agent_id]
+                known = [p for p in self.partners[a.agent_id] if p in self.X or p in self.external]
+                if known:                      # a partner simulated elsewhere and not heard of yet: skipped
+                    total = sum(self.state_of(p)[cc] for p in known)
+                    c[cc] = self.gain * X[cc] * total
+            out[a.agent_id] = (v, c)
+        return out
+
+    def advance(self, exo: dict) -> None:
+        """Integrate every plant over [t_k, t_k+1) with the held torques and exogenous terms."""
+        h = self.h
+        for a in self.agents:
+            aid = a.agent_id
+            if aid in self.failed:
+                continue
+            f = self.models[a.role].dynamics
+            U = self.U[aid]
+            w = exo[aid][0] + exo[aid][1]
+            x = self.X[aid]
+            try:
+                with np.errstate(over="raise", invalid="raise"):
+                    for _ in range(self.substeps):
+                        k1 = f(x, U) + w
+                        k2 = f(x + 0.5 * h * k1, U) + w
+                        k3 = f(x + 0.5 * h * k2, U) + w
+                        k4 = f(x + h * k3, U) + w
+                        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+                if not np.all(np.isfinite(x)):
+                    raise FloatingPointError("state became non-finite")
+            except (ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
+                self.failed[aid] = f"t={self.t:.3f}: {exc}"
+                continue
+            self.X[aid] = x
+        self.k += 1

@@ -1,0 +1,154 @@
+"""Recorder core (no transport): received messages -> BagWriter.
+
+log_time = receive time (ns, `clock()`; wall clock by default, as rosbag2's receive timestamp),
+publish_time = the message's header stamp (for rosgraph_msgs/Clock its `clock` field; else the
+receive time).  Counts what was received, written and failed per topic, so a loss is visible.
+"""
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from collections.abc import Mapping
+
+from hybrid_team_control.transport import msg_defs
+
+from .mcap_writer import BagWriteError, BagWriter, CdrEncodeError, default_qos_yaml
+from .run_data import agent_topics
+
+AGENT_TOPIC_TYPES = {
+    "state": "hybrid_team_msgs/msg/AgentState",
+    "injected": "hybrid_team_msgs/msg/InjectedTerms",
+    "command": "hybrid_team_msgs/msg/AgentCommand",
+    "diagnostics": "hybrid_team_msgs/msg/ControllerDiagnostics",
+}
+GLOBAL_TOPICS = [("/clock", "rosgraph_msgs/msg/Clock"),
+                 ("/formation/reference", "hybrid_team_msgs/msg/FormationReference")]
+
+
+def run_topics(agent_ids=(), clock: bool = True, reference: bool = True) -> list:
+    """[(topic, type_name)] of a run (run_data.py) for the given agent ids."""
+    out = [t for t in GLOBAL_TOPICS if (t[0] != "/clock" or clock)
+           and (t[0] != "/formation/reference" or reference)]
+    for aid in agent_ids:
+        for kind, topic in agent_topics(aid).items():
+            out.append((topic, AGENT_TOPIC_TYPES[kind]))
+    return out
+
+
+def topic_type(topic: str) -> str | None:
+    """Type of a known run topic (None if not one of run_data.py's topics)."""
+    for t, typ in GLOBAL_TOPICS:
+        if t == topic:
+            return typ
+    kind = topic.rsplit("/", 1)[-1]
+    if topic.count("/") >= 2 and kind in AGENT_TOPIC_TYPES:
+        return AGENT_TOPIC_TYPES[kind]
+    return None
+
+
+def _stamp_ns(stamp) -> int | None:
+    if stamp is None:
+        return None
+    sec, nsec = stamp.get("sec"), stamp.get("nanosec")
+    if sec is None or nsec is None:
+        return None
+    ns = int(sec) * 1_000_000_000 + int(nsec)
+    return ns if ns >= 0 else None
+
+
+class Recorder:
+    """Write received messages of `topics` [(topic, type_name)] into `writer`.
+
+    `to_dict`: message object -> dict (default transport.idl.to_dict; dicts pass through);
+    `qos_yaml`: topic -> offered_qos_profiles YAML stored per channel (default: what our nodes
+    offer, mcap_writer.default_qos_yaml); `strict`: re-raise encoding errors instead of counting
+    them (I/O errors always raise: the recording cannot continue)."""
+
+    def __init__(self, writer: BagWriter, topics, clock=time.time_ns, to_dict=None,
+                 qos_yaml=None, strict: bool = False, log=None):
+        self.writer = writer
+        self.clock = clock
+        self.strict = strict
+        self._log = log or (lambda text: print(text, file=sys.stderr, flush=True))
+        if to_dict is None:
+            from hybrid_team_control.transport import idl
+            to_dict = idl.to_dict
+        self._to_dict = to_dict
+        self.topics = {}
+        for topic, typ in topics:
+            typ = msg_defs.normalize(typ)
+            if topic in self.topics and self.topics[topic] != typ:
+                raise ValueError(f"topic {topic} listed with two types: {self.topics[topic]}, {typ}")
+            self.topics[topic] = typ
+            q = (qos_yaml or {}).get(topic) if isinstance(qos_yaml, Mapping) else (
+                qos_yaml(topic) if callable(qos_yaml) else None)
+            writer.add_topic(topic, typ, q if q is not None else default_qos_yaml(topic))
+        self.received = {t: 0 for t in self.topics}
+        self.written = {t: 0 for t in self.topics}
+        self.failed = {t: 0 for t in self.topics}
+        self.last_error = {}
+        self._lock = threading.Lock()
+        self._closed = False
+
+    def callback(self, topic: str):
+        """A subscription callback that records `topic`."""
+        if topic not in self.topics:
+            raise KeyError(f"topic {topic} is not recorded by this Recorder")
+        return lambda msg: self.on_message(topic, msg)
+
+    def on_message(self, topic: str, msg, receive_time_ns: int | None = None) -> bool:
+        """Record one message; returns True if written."""
+        t = self.clock() if receive_time_ns is None else int(receive_time_ns)
+        with self._lock:
+            if self._closed:
+                return False
+            self.received[topic] += 1
+            try:
+                d = msg if isinstance(msg, Mapping) else self._to_dict(msg, self.topics[topic])
+                if "header" in d:
+                    pub = _stamp_ns(d["header"].get("stamp") if isinstance(d["header"], Mapping)
+                                    else None)
+                elif "clock" in d and isinstance(d["clock"], Mapping):
+                    pub = _stamp_ns(d["clock"])
+                else:
+                    pub = None
+                self.writer.write(topic, d, t, t if pub is None else pub)
+            except BagWriteError:
+                self.failed[topic] += 1
+                raise
+            except (CdrEncodeError, TypeError, ValueError, KeyError, AttributeError) as exc:
+                self.failed[topic] += 1
+                self.last_error[topic] = str(exc)
+                if self.strict:
+                    raise
+                if self.failed[topic] in (1, 10, 100) or self.failed[topic] % 1000 == 0:
+                    self._log(f"[recorder] {topic}: message not recorded "
+                              f"({self.failed[topic]} so far): {exc}")
+                return False
+            self.written[topic] += 1
+            return True
+
+    def tick(self) -> None:
+        """Call periodically: writes a chunk that has waited longer than the flush interval even
+        when no new message arrives."""
+        with self._lock:
+            if self._closed:
+                return
+            self.writer.flush_if_due()
+
+    def summary(self) -> dict:
+        return {"path": str(self.writer.path),
+                "received": dict(self.received), "written": dict(self.written),
+                "failed": dict(self.failed),
+                "total_received": sum(self.received.values()),
+                "total_written": sum(self.written.values()),
+                "total_failed": sum(self.failed.values())}
+
+    def close(self) -> dict:
+        """Close the writer (idempotent) and return the summary."""
+        with self._lock:
+            if not self._closed:
+                self._closed = True
+                self.writer.close()
+        return self.summary()

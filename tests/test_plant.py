@@ -1,0 +1,109 @@
+"""The plant simulator's physics (hybrid_team_sim.plant): integration accuracy by step halving,
+determinism, the disturbance and coupling terms, per-team split invariance, a failing plant."""
+import numpy as np
+import pytest
+import yaml
+
+from hybrid_team_control.runtime.scenario import load_scenario
+from hybrid_team_sim.plant import PlantSimulator, coupled_with
+
+SMALL = "tests/data/scenario_small.yaml"
+
+
+def _scenario(tmp_path, **changes):
+    cfg = yaml.safe_load(open(SMALL))
+    for key, value in changes.items():
+        if isinstance(value, dict) and isinstance(cfg.get(key), dict):
+            cfg[key].update(value)
+        else:
+            cfg[key] = value
+    p = tmp_path / "s.yaml"
+    p.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    return load_scenario(p, check_gain_files=False)
+
+
+def _torques(sim, k):
+    """Smooth open-loop torques: wheels push forward; joints hold the posture against gravity."""
+    out = {}
+    for a in sim.agents:
+        if a.role == "leader":
+            out[a.agent_id] = np.array([0.3 + 0.1 * np.sin(0.7 * k * sim.dt), 0.3])
+        else:
+            m = sim.models["follower"]
+            X = sim.X[a.agent_id]
+            acc = 0.2 * np.cos(3.0 * k * sim.dt) * np.r_[np.ones(8), np.zeros(4)]   # bounded leg sway
+            out[a.agent_id] = m.inverse_dynamics(acc, X[15:27], X[:12])
+    return out
+
+
+def _run(sim, n):
+    for k in range(n):
+        for aid, U in _torques(sim, k).items():
+            sim.set_command(aid, U)
+        sim.advance(sim.exogenous())
+    return {a: x.copy() for a, x in sim.X.items()}
+
+
+def test_rk4_step_halving_shows_fourth_order(tmp_path):
+    ids = ["team1/leader", "team1/follower1"]
+    finals = {}
+    for h in (0.01, 0.005, 0.0025):
+        sc = _scenario(tmp_path, rates={"control": 100.0, "integration_step": h},
+                       disturbance={"variance": 0.0, "steps": []}, coupling={"gain": 0.0})
+        finals[h] = _run(PlantSimulator(sc, ids), 100)            # 1 s
+    for aid in ids:
+        e1 = np.abs(finals[0.01][aid] - finals[0.0025][aid]).max()
+        e2 = np.abs(finals[0.005][aid] - finals[0.0025][aid]).max()
+        assert e2 < 1e-6, (aid, e2)                               # default 5 ms step is accurate
+        assert e1 / e2 > 8.0, (aid, e1, e2)                       # ~16 for a 4th-order method
+
+
+def test_same_seed_same_states_and_split_draws_the_same(tmp_path):
+    sc = _scenario(tmp_path, disturbance={"variance": 0.1})
+    a = _run(PlantSimulator(sc), 30)
+    b = _run(PlantSimulator(sc), 30)
+    assert all(np.array_equal(a[k], b[k]) for k in a)
+    # one team alone, its partner leader's states given from outside: identical disturbance draws
+    full = PlantSimulator(sc)
+    team2 = PlantSimulator(sc, [x.agent_id for x in sc.agents if x.team == 2])
+    assert team2.needs_external() == ["team1/leader"]
+    team2.external["team1/leader"] = full.X["team1/leader"]
+    e_full, e_split = full.exogenous(), team2.exogenous()
+    for aid in e_split:
+        assert np.array_equal(e_full[aid][0], e_split[aid][0]) and np.array_equal(e_full[aid][1], e_split[aid][1])
+    c = _scenario(tmp_path, seed=12, disturbance={"variance": 0.1})
+    assert not np.array_equal(PlantSimulator(c).exogenous()["team1/leader"][0], e_full["team1/leader"][0])
+
+
+def test_disturbance_channels_steps_and_coupling_terms(tmp_path):
+    sc = _scenario(tmp_path, disturbance={"variance": 0.0, "steps": [{"start": 0.0, "end": 0.05, "value": -0.2}]},
+                   coupling={"gain": 0.01, "channels": "all"})
+    sim = PlantSimulator(sc)
+    exo = sim.exogenous()
+    v, c = exo["team1/leader"]
+    assert np.allclose(v, [0, 0, 0, 0, -0.2, -0.2])              # velocity rows only
+    vf, _ = exo["team1/follower2"]
+    assert np.allclose(vf[15:], -0.2) and not np.any(vf[:15])
+    # leaders couple across teams, followers within their team (Assumption III.A.3)
+    X = sim.X
+    assert np.allclose(c, 0.01 * X["team1/leader"] * X["team2/leader"])
+    cf = exo["team1/follower1"][1]
+    assert np.allclose(cf, 0.01 * X["team1/follower1"] * X["team1/follower2"])
+    ag = {a.agent_id: a for a in sc.agents}
+    assert coupled_with(ag["team1/leader"], ag["team2/leader"])
+    assert not coupled_with(ag["team1/follower1"], ag["team2/follower1"])
+    assert not coupled_with(ag["team1/leader"], ag["team1/follower1"])
+    for _ in range(6):
+        sim.advance(sim.exogenous())
+    assert not np.any(sim.exogenous()["team1/leader"][0])        # the step load ended at 0.05 s
+
+
+def test_a_diverging_plant_is_frozen_and_reported_not_crashing(tmp_path):
+    sc = _scenario(tmp_path, disturbance={"variance": 0.0, "steps": []})
+    sim = PlantSimulator(sc, ["team1/leader", "team1/follower1"])
+    sim.set_command("team1/follower1", np.full(12, 1e9))
+    sim.set_command("team1/leader", np.array([0.1, 0.1]))
+    for _ in range(20):
+        sim.advance(sim.exogenous())
+    assert "team1/follower1" in sim.failed and "team1/leader" not in sim.failed
+    assert np.all(np.isfinite(sim.X["team1/follower1"])) and sim.k == 20

@@ -1,0 +1,104 @@
+"""The scenario YAML (one source of truth for the launch file and `hybrid-team launch`): what it
+builds, and every error refused before anything starts, naming the file and the key."""
+import numpy as np
+import pytest
+import yaml
+
+from hybrid_team_control.design.pipeline import write_artifact
+from hybrid_team_control.models.biped import Biped
+from hybrid_team_control.models.params import load_biped, load_tractor_trailer
+from hybrid_team_control.models.tractor_trailer import TractorTrailer
+from hybrid_team_control.runtime.scenario import ScenarioError, check_gains, load_scenario
+
+SMALL = "tests/data/scenario_small.yaml"
+
+
+def _fake_gains(d, leader_hash=None, follower_hash=None):
+    hashes = {"leader": leader_hash or TractorTrailer(load_tractor_trailer()).model_hash,
+              "follower": follower_hash or Biped(load_biped()).model_hash}
+    for role, n, m in (("leader", 15, 2), ("follower", 36, 12)):
+        for kind in ("hinf", "h2"):
+            write_artifact(d / f"{role}_{kind}.npz", {
+                "format_version": np.array(1), "agent_type": np.array(role), "design_kind": np.array(kind),
+                "model_hash": np.array(hashes[role]), "K": np.zeros((1, m, n)), "W": np.eye(n),
+                "Y": np.zeros((1, m, n)), "vertices_A": np.zeros((1, n, n))})
+    return d
+
+
+def _write(tmp_path, mutate, gains_dir=None):
+    cfg = yaml.safe_load(open(SMALL))
+    cfg["gains"]["dir"] = str(gains_dir or _fake_gains(tmp_path))
+    mutate(cfg)
+    p = tmp_path / "s.yaml"
+    p.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    return p
+
+
+def test_small_scenario_builds_the_agent_set(tmp_path):
+    sc = load_scenario(_write(tmp_path, lambda c: None))
+    assert sc.agent_ids == ["team1/leader", "team1/follower1", "team1/follower2",
+                            "team2/leader", "team2/follower1", "team2/follower2"]
+    assert sc.n_steps == 1200 and sc.control_period == pytest.approx(0.01)
+    a = sc.agent("team2/follower2")
+    assert (a.team, a.index, a.role) == (2, 2, "follower") and a.gains["hinf"].endswith("follower_hinf.npz")
+    plan = sc.plan()
+    X = sc.initial_state(a, plan)
+    assert X.shape == (27,) and np.allclose(X[:12], load_biped().standing_posture)
+    assert np.allclose(X[12:15], plan.follower_input(2, 2, 0.0)[:3] + [0.1, -0.05, 0.05])
+    L = sc.initial_state(sc.agent("team2/leader"), plan)
+    assert np.allclose(L[:2], plan.leader_input(2, 0.0)[:2] + [0.15, -0.1])
+    topics = dict(sc.topics())
+    assert topics["/team1/follower2/diagnostics"] == "hybrid_team_msgs/msg/ControllerDiagnostics"
+    assert topics["/formation/reference"] == "hybrid_team_msgs/msg/FormationReference"
+    assert len(topics) == 2 + 4 * 6
+    sc2 = sc.with_overrides(gain_kind="h2", duration=3.0)
+    assert sc2.gain_kind == "h2" and sc2.n_steps == 300 and sc.gain_kind == "hinf"
+
+
+@pytest.mark.parametrize("mutate,match", [
+    (lambda c: c.update(speed=3), "unknown key 'speed'"),
+    (lambda c: c.pop("duration"), "missing key 'duration'"),
+    (lambda c: c.update(version=2), "version"),
+    (lambda c: c.update(duration=-1), "duration"),
+    (lambda c: c["rates"].update(control="fast"), "rates.control"),
+    (lambda c: c["rates"].update(integration_step=0.003), "integration_step: must divide"),
+    (lambda c: c["rates"].update(frequency=3), "rates: unknown key 'frequency'"),
+    (lambda c: c["disturbance"].update(channels="wheels"), "disturbance.channels"),
+    (lambda c: c["disturbance"]["steps"].append({"start": 5, "end": 4, "value": 1}), r"steps\[1\]"),
+    (lambda c: c["initial_error"].update(leader=[0, 0, 0]), "initial_error.leader: expected 6"),
+    (lambda c: c["initial_error"].update(follower=[0, float("nan"), 0]), "initial_error.follower"),
+    (lambda c: c["initial_error"].update(per_agent={"team9/leader": [0] * 6}), "team9/leader: no such agent"),
+    (lambda c: c["gains"].update(kind="lqr"), "gains.kind"),
+    (lambda c: c["formation"]["teams"][1].pop("leader_offset"), "leader_offset"),
+    (lambda c: c["formation"]["leader_path"].update(speed=-1), "leader_path.speed"),
+    (lambda c: c.update(processes={"agents_per_process": 0}), "agents_per_process"),
+])
+def test_bad_scenarios_are_refused_with_file_and_key(tmp_path, mutate, match):
+    p = _write(tmp_path, mutate)
+    with pytest.raises(ScenarioError, match=match) as exc:
+        load_scenario(p)
+    assert str(p) in str(exc.value)
+
+
+def test_malformed_yaml_and_missing_file(tmp_path):
+    p = tmp_path / "bad.yaml"
+    p.write_text("version: 1\nformation: [unclosed\n")
+    with pytest.raises(ScenarioError, match="malformed YAML"):
+        load_scenario(p)
+    with pytest.raises(ScenarioError, match="not found"):
+        load_scenario(tmp_path / "none.yaml")
+
+
+def test_missing_and_stale_gains_are_refused(tmp_path):
+    g = tmp_path / "g"
+    g.mkdir()
+    p = _write(tmp_path, lambda c: None, gains_dir=g)
+    with pytest.raises(ScenarioError, match="gain file not found"):
+        load_scenario(p)
+    _fake_gains(g, follower_hash="0" * 64)
+    with pytest.raises(ScenarioError, match="stale gains"):
+        load_scenario(p)
+    _fake_gains(g)
+    (g / "leader_hinf.npz").write_bytes((g / "follower_hinf.npz").read_bytes())
+    with pytest.raises(ScenarioError, match="is a follower design"):
+        check_gains(load_scenario(p, check_gain_files=False))
