@@ -112,7 +112,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+PASS_THROUGH = {"demo": "hybrid_team_sim.demo", "launch": "hybrid_team_sim.launcher",
+                "replay": "hybrid_team_sim.nodes.replay", "report": "hybrid_team_sim.report.report"}
+
+
 def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in PASS_THROUGH:      # these parse their own options (`--help` included)
+        try:
+            return _module_main(PASS_THROUGH[argv[0]], argv[1:])
+        except ValueError as exc:
+            print(f"hybrid-team {argv[0]}: error: {exc}", file=sys.stderr)
+            return 2
     args = build_parser().parse_args(argv)
     try:
         return args.run(args)

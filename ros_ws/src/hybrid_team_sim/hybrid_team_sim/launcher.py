@@ -117,7 +117,9 @@ class Launch:
     def run(self, ready_timeout: float = 120.0) -> dict:
         sims = [p for p in self.procs if p.name.startswith("plant_simulator")]
         interrupted = {"flag": False}
-        prev = signal.signal(signal.SIGINT, lambda *_: interrupted.__setitem__("flag", True))
+        main_thread = threading.current_thread() is threading.main_thread()
+        prev = (signal.signal(signal.SIGINT, lambda *_: interrupted.__setitem__("flag", True))
+                if main_thread else None)         # Ctrl-C handling needs the main thread
         try:
             t0 = time.monotonic()
             for p in self.procs:
@@ -147,7 +149,8 @@ class Launch:
             time.sleep(0.3)                      # recorder: let the last samples arrive
         finally:
             self.stop()
-            signal.signal(signal.SIGINT, prev)
+            if main_thread:
+                signal.signal(signal.SIGINT, prev)
         return {"summary": self.summary, "died": self.died, "interrupted": interrupted["flag"],
                 "exit_codes": {p.name: p.popen.returncode for p in self.procs if p.popen}}
 

@@ -178,7 +178,7 @@ class ReferenceModel:
 
     def step(self, X_r, r, dt) -> np.ndarray:
         """Exact zero-order-hold step of (27)/(28) over dt with r held constant."""
-        dt = positive_scalar("dt", dt)
+        dt = round(positive_scalar("dt", dt), 12)        # k dt - (k-1) dt jitters in the last bits
         ab = self._zoh.get(dt)
         if ab is None:
             n, m = self.n, self.m
