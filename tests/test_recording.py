@@ -267,6 +267,21 @@ def test_writer_errors_raise_and_close_is_idempotent(tmp_path):
 # ------------------------------------------------------------------------------------------
 # Crash safety
 # ------------------------------------------------------------------------------------------
+def _messages_before(data: bytes, offset: int) -> int:
+    """Messages in the complete chunks before byte `offset`, counted by mcap's own stream reader
+    (log times can tie across a chunk boundary, so a time cut-off would be ambiguous)."""
+    import io
+    from mcap.records import Message
+    from mcap.stream_reader import StreamReader
+    n = 0
+    try:
+        for rec in StreamReader(io.BytesIO(data[:offset]), skip_magic=False).records:
+            n += isinstance(rec, Message)
+    except Exception:  # noqa: BLE001 - the stream ends without a footer
+        pass
+    return n
+
+
 def test_torn_file_reads_all_complete_chunks_and_recovers(tmp_path, run_file):
     from mcap.reader import make_reader
     path, w = run_file
@@ -278,7 +293,7 @@ def test_torn_file_reads_all_complete_chunks_and_recovers(tmp_path, run_file):
         c = chunks[k]
         cut = tmp_path / f"cut{k}.mcap"
         cut.write_bytes(data[:c.chunk_start_offset + c.chunk_length // 2])   # torn in chunk k
-        expected = sum(1 for *_, t, _ in iter_messages(path) if t <= chunks[k - 1].message_end_time)
+        expected = _messages_before(data, c.chunk_start_offset)   # all of chunks 0..k-1 (mcap's reader)
         run = load_run(cut)
         assert run.truncated
         assert sum(run.message_counts.values()) == expected < total

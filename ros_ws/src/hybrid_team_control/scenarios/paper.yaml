@@ -9,7 +9,7 @@ duration: 170.0
 seed: 2026
 rates:
   control: 100.0              # Hz, lock-step control period 10 ms
-  integration_step: 0.005     # s, RK4 (tests/test_plant.py: step halving)
+  integration_step: 0.01      # s, RK4, one step per control period (N23)
   reference_lookahead: 20     # leader_reference publishes 20 steps ahead of /clock (N24)
 lockstep: {mode: lockstep, timeout: 2.0, start_timeout: 120.0}
 gains: {dir: design/gains, kind: hinf}
@@ -35,7 +35,7 @@ formation:
     speed: 0.2
     ramp_time: 5.0
   duration: 170.0
-  offset_transition_time: 15.0
+  offset_transition_time: 20.0   # slow enough that no leader reference reverses (N20/N25)
   detour_margin: 0.15
   obstacles:
     - {center: [9.2, -0.4], radius: 0.3}
@@ -47,7 +47,7 @@ formation:
         - {offset: {frame: leader, keyframes: [[0, [-1.6, -0.7]], [80, [-1.2, -1.5]]]}}
         - {offset: {frame: leader, keyframes: [[0, [-2.4, 0.7]], [80, [-1.2, 0.5]]]}}
         - {offset: {frame: leader, keyframes: [[0, [-2.4, -0.7]], [80, [-1.2, -0.5]]]}}
-    - leader_offset: [[0, [0.0, 5.0]], [80, [-3.0, 4.0]]]
+    - leader_offset: [[0, [0.0, 5.0]], [80, [-1.0, 4.0]]]
       followers: *followers
-    - leader_offset: [[0, [0.0, -5.0]], [80, [-3.0, -4.0]]]
+    - leader_offset: [[0, [0.0, -5.0]], [80, [-1.0, -4.0]]]
       followers: *followers

@@ -9,4 +9,5 @@ float64[] error_state       # e~ of (43)/(44), the LPV state the PDC law (69) ac
 float64[] feedback          # u of (69)
 float64 compute_time_us     # wall time of the control step
 uint32 dropped_inputs       # malformed or stale messages dropped so far
+uint32 lost_inputs          # states that never arrived (gaps in the step sequence) so far
 uint32 missed_deadlines

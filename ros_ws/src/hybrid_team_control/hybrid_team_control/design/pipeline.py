@@ -31,8 +31,11 @@ from .lpv import AgentLPV, SchedulingBox, coupling_bound, estimate_model_error
 
 FORMAT_VERSION = 1
 TOP_KEYS = ["version", "reference_rate", "rho", "solver", "margin", "coupling", "agents", "tp", "h2", "roster",
-            "model_error", "lemma_rows"]
-AGENT_KEYS = ["model", "coupled_agents", "weights", "scheduling", "region", "lmi_exclude", "max_gain"]
+            "model_error", "lemma_rows", "cutting_planes"]
+# model_error and lemma_rows per agent type default to the top-level values; model_error_coordinates
+# (where Delta F acts, N20) to every coordinate of the region
+AGENT_KEYS = ["model", "coupled_agents", "weights", "scheduling", "region", "lmi_exclude", "max_gain",
+              "model_error", "lemma_rows", "model_error_coordinates"]
 
 
 def _log(msg: str) -> None:
@@ -49,6 +52,7 @@ def load_design(path: str | Path) -> dict:
     cfg.setdefault("roster", {"teams": 3, "followers_per_team": 6})
     cfg.setdefault("model_error", "estimate")
     cfg.setdefault("lemma_rows", "all")
+    cfg.setdefault("cutting_planes", False)
     require_keys(cfg, TOP_KEYS, str(path))
     if cfg["version"] != FORMAT_VERSION:
         raise ValueError(f"{path}: version: expected {FORMAT_VERSION}, got {cfg['version']!r}")
@@ -61,10 +65,14 @@ def load_design(path: str | Path) -> dict:
         acfg.setdefault("region", [])
         acfg.setdefault("lmi_exclude", [])
         acfg.setdefault("max_gain", None)
+        acfg.setdefault("model_error", cfg["model_error"])
+        acfg.setdefault("lemma_rows", cfg["lemma_rows"])
+        acfg.setdefault("model_error_coordinates", None)
         mg = acfg["max_gain"]
         if mg is not None and not (isinstance(mg, (int, float)) and not isinstance(mg, bool) and mg > 0):
             raise ValueError(f"{path}: agents.{kind}.max_gain: expected a number > 0 (bound on ||K_k||, N21) or null")
         require_keys(acfg, AGENT_KEYS, f"{path}: agents.{kind}")
+        _check_model_error_options(acfg, 15 if kind == "leader" else 36, f"{path}: agents.{kind}")
         n_q1, n_q2, n_r = (4, 2, 2) if kind == "leader" else (12, 3, 12)
         w = acfg["weights"]
         require_keys(w, ["Q1", "Q2", "R"], f"{path}: agents.{kind}.weights")
@@ -83,12 +91,15 @@ def load_design(path: str | Path) -> dict:
     for key in ("rho", "margin", "reference_rate"):
         if not (isinstance(cfg[key], (int, float)) and cfg[key] > 0):
             raise ValueError(f"{path}: {key}: expected a number > 0")
-    if cfg["model_error"] not in ("estimate", "zero"):
-        raise ValueError(f"{path}: model_error: expected 'estimate' (Assumption IV.1 bounds from the "
-                         f"nominal-vs-true difference) or 'zero' (nominal design), got {cfg['model_error']!r}")
-    if cfg["lemma_rows"] not in ("all", "matched"):
-        raise ValueError(f"{path}: lemma_rows: expected 'all' (2I of (76) as printed) or 'matched' "
-                         f"(2 g g^T: Delta f~, Delta g~ act on the velocity rows only, N18)")
+    _check_model_error_options(cfg, None, str(path))
+    cpl = cfg["cutting_planes"]
+    if isinstance(cpl, dict):
+        bad = set(cpl) - {"n_init", "add_per_round"}
+        if bad or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in cpl.values()):
+            raise ValueError(f"{path}: cutting_planes: expected true, false or {{n_init: int >= 1, "
+                             f"add_per_round: int >= 1}}, got {cpl!r}")
+    elif not isinstance(cpl, bool):
+        raise ValueError(f"{path}: cutting_planes: expected true, false or {{n_init, add_per_round}}")
     if cfg["solver"] not in ("SCS", "CLARABEL", "CVXOPT", "auto"):
         raise ValueError(f"{path}: solver: expected SCS, CLARABEL or CVXOPT, got {cfg['solver']!r}")
     unknown = set(cfg["tp"]) - {"hull", "sv_tol", "max_rank"}
@@ -97,6 +108,41 @@ def load_design(path: str | Path) -> dict:
     cfg["_path"] = str(path)
     cfg["_text"] = path.read_text()
     return cfg
+
+
+def _check_model_error_options(c: dict, n: int | None, where: str) -> None:
+    if c["model_error"] not in ("estimate", "zero"):
+        raise ValueError(f"{where}: model_error: expected 'estimate' (Assumption IV.1 bounds from the "
+                         f"nominal-vs-true difference) or 'zero' (nominal design), got {c['model_error']!r}")
+    if c["lemma_rows"] not in ("all", "matched"):
+        raise ValueError(f"{where}: lemma_rows: expected 'all' (2I of (76) as printed) or 'matched' "
+                         f"(2 g g^T: Delta f~, Delta g~ act on the velocity rows only, N18)")
+    coords = c.get("model_error_coordinates")
+    if n is not None and coords is not None:
+        if (not isinstance(coords, list) or not coords
+                or not all(isinstance(i, int) and not isinstance(i, bool) and 0 <= i < n for i in coords)
+                or len(set(coords)) != len(coords)):
+            raise ValueError(f"{where}: model_error_coordinates: expected a list of distinct error-state "
+                             f"indices (0..{n - 1}) that Delta F acts on (N20), got {coords!r}")
+
+
+@dataclass
+class _BoundRegion:
+    """The design region for the Assumption IV.1 estimate with Delta F on `indices` only (N20):
+    samples are drawn from the whole region, the ratio is ||Delta f~(e)|| / ||e[indices]||."""
+    region: SchedulingBox
+    indices: np.ndarray
+
+    @property
+    def lower(self):
+        return self.region.lower
+
+    @property
+    def upper(self):
+        return self.region.upper
+
+    def embed(self, p):
+        return self.region.embed(p)
 
 
 # ----------------------------------------------------------------------------- agent set-up
@@ -150,7 +196,12 @@ def build_agent(kind: str, cfg: dict) -> AgentDesign:
         pos = pos.copy()
         pos[:2] = pos[:2].max()                    # T_R mixes the position entries (N19)
         q_bound = np.abs(nominal.params.standing_posture) + 0.5
+        # |V_h| over the region (at least 0.5): the coupling term scales with it (N17)
         vh_bound = np.full(12, 0.5)
+        for item in list(acfg["scheduling"]) + list(acfg["region"]):
+            i = int(item["index"]) - 24
+            if 0 <= i < 12:
+                vh_bound[i] = max(vh_bound[i], *np.abs(np.asarray(item["range"], float)))
         S10 = np.eye(27)
         S10[:12, :12] = S5
         Am = np.hstack([coupling_bound(36, slice(9, 36), S10, np.r_[q_bound, pos, vh_bound], gain, 1)] * n_other)
@@ -189,14 +240,19 @@ def design_agent(agent: AgentDesign, cfg: dict, kinds=("hinf", "h2"), rng=None, 
              f"off-grid points: max {err['max']:.2e} mean {err['mean']:.2e}; over the whole region "
              f"(unscheduled coordinates varying too): max {err_region['max']:.2e} mean {err_region['mean']:.2e}"
              f"  [{t_tp:.1f} s]")
-    if cfg["model_error"] == "estimate":
-        bounds = estimate_model_error(agent.error_system, agent.true_plant, agent.region, rng, n_samples=200)
+    acfg = cfg["agents"][agent.kind]
+    if acfg["model_error"] == "estimate":
+        coords = acfg["model_error_coordinates"]
+        where = agent.region if coords is None else _BoundRegion(agent.region, np.asarray(coords, int))
+        bounds = estimate_model_error(agent.error_system, agent.true_plant, where, rng, n_samples=200)
         dF, deps = bounds["delta_F"], bounds["delta_eps"]
+        dF_coords = np.asarray(bounds["selected"], int)
         progress(f"{agent.kind}: Assumption IV.1 bounds: ||Delta F|| = {bounds['delta']:.3g} on "
-                 f"{len(bounds['selected'])} coordinates, Delta eps = {deps:.3g}")
+                 f"coordinates {bounds['selected']}, Delta eps = {deps:.3g}")
     else:
         n = agent.error_system.n
         dF, deps = np.zeros((n, n)), 0.0
+        dF_coords = np.zeros(0, int)
         progress(f"{agent.kind}: model_error: zero -> nominal design (Delta F = 0, Delta eps = 0)")
     # restrict to the LMI state (N20): excluded coordinates only schedule the vertex matrices
     keep, n_full = agent.lmi_states, agent.error_system.n
@@ -212,10 +268,15 @@ def design_agent(agent: AgentDesign, cfg: dict, kinds=("hinf", "h2"), rng=None, 
     D = np.broadcast_to(D_c, (L,) + D_c.shape)
     Am = np.broadcast_to(Am_c, (L,) + Am_c.shape)
     rho = float(cfg["rho"])
-    E = g if cfg["lemma_rows"] == "matched" else None
-    # ||K_k|| = ||Rt^-1 g^T W^-1|| <= ||R^-1|| / lambda_min(W): W >= w_min I bounds the gain (N21)
+    E = g if acfg["lemma_rows"] == "matched" else None
+    # cutting planes (lmi.py): solve on a few vertices, add the most violated, certify all L
+    cpl = cfg["cutting_planes"]
+    cp = dict(cutting_planes=bool(cpl), **(cpl if isinstance(cpl, dict) else {}))
+    # ||K_k|| = ||Rt^-1 g^T W^-1|| <= ||Rt^-1|| / lambda_min(W), Rt = R + deps^2 I (||g|| = 1):
+    # W >= w_min I bounds the gain (N21; Rt rather than R, N20)
     mg = cfg["agents"][agent.kind].get("max_gain")
-    w_min = 0.0 if mg is None else float(1.0 / (np.min(np.diag(agent.R)) * float(mg)))
+    rt_min = float(np.linalg.eigvalsh(agent.R + deps ** 2 * np.eye(agent.R.shape[0])).min())
+    w_min = 0.0 if mg is None else float(1.0 / (rt_min * float(mg)))
     if w_min:
         progress(f"{agent.kind}: gain bound ||K|| <= {float(mg):g} -> W >= {w_min:.4g} I")
     out = {}
@@ -225,10 +286,10 @@ def design_agent(agent: AgentDesign, cfg: dict, kinds=("hinf", "h2"), rng=None, 
                  f"with {cfg['solver']} ...")
         if kind == "hinf":
             res = lmi.synthesize_hinf(A, D, Am, g, Qt, agent.R, dF, deps, rho, solver=cfg["solver"],
-                                      margin=float(cfg["margin"]), lemma_rows=E, w_min=w_min)
+                                      margin=float(cfg["margin"]), lemma_rows=E, w_min=w_min, **cp)
         else:
             res = lmi.synthesize_h2(A, g, Qt, agent.R, dF, deps, e0, solver=cfg["solver"],
-                                    margin=float(cfg["margin"]), lemma_rows=E, w_min=w_min)
+                                    margin=float(cfg["margin"]), lemma_rows=E, w_min=w_min, **cp)
         t_lmi = time.perf_counter() - t1
         cert = res.certificate
         progress(f"{agent.kind}: {kind} certified with {res.solver}: max vertex eigenvalue "
@@ -241,6 +302,8 @@ def design_agent(agent: AgentDesign, cfg: dict, kinds=("hinf", "h2"), rng=None, 
             "vertices_A": A, "D": D_c, "Am": Am_c, "g": g, "Qt": Qt, "R": agent.R,
             "delta_F": dF, "delta_eps": np.array(deps), "margin": np.array(float(cfg["margin"])),
             "lemma_rows": np.eye(g.shape[0]) if E is None else E,
+            "model_error": np.array(acfg["model_error"]), "delta_F_coordinates": dF_coords,
+            "vertices_imposed": np.asarray(res.vertices_used, int),
             "e0": e0, "lambda_h2": np.array(res.lambda_ if kind == "h2" and res.lambda_ is not None else np.nan),
             "cert_max_eig": np.asarray(cert.max_eig), "cert_min_eig_W": np.array(cert.min_eig_W),
             "sched_indices": box.indices, "sched_minus": box.minus, "sched_names": np.array(box.names),

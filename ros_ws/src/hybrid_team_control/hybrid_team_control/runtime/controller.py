@@ -115,6 +115,8 @@ class AgentController:
         self.t_last = None
         self.r_last = None
         self.dropped = 0
+        self.lost = 0                 # states never received: gaps in the step sequence
+        self.last_step = None
         self.stale_steps = 0
         self.last_error = ""
 
@@ -177,6 +179,8 @@ class AgentController:
         X = self.validate_state(X)
         if X is None:
             return None
+        if self.last_step is not None and step > self.last_step + 1:
+            self.lost += step - self.last_step - 1          # states lost on the link
         s = self.refs.exact(t)
         stale = s is None
         if stale:
@@ -190,6 +194,7 @@ class AgentController:
         else:
             self.X_r = self.ref_model.step(self.X_r, self.r_last, t - self.t_last)
         self.t_last, self.r_last = t, r
+        self.last_step = max(step, self.last_step if self.last_step is not None else step)
         e = self.es.error_state(X, self.X_r)
         if self.role == "follower":        # gait (N22): feedback on V_h - V_hd, V_hd(t) from the gait
             u = self.gains(self.es.feedback_state(e, t))

@@ -21,7 +21,7 @@ from ..models.validation import positive_scalar, require_keys
 FORMAT_VERSION = 1
 TOP_KEYS = {"version": True, "name": False, "duration": True, "seed": False, "rates": False,
             "lockstep": False, "gains": True, "plant": False, "disturbance": False, "coupling": False,
-            "initial_error": False, "processes": False, "recording": False, "formation": True}
+            "initial_error": False, "processes": False, "recording": False, "links": False, "formation": True}
 DEFAULTS = {
     "name": "scenario", "seed": 0,
     "rates": {"control": 100.0, "integration_step": 0.005, "reference_lookahead": 20},
@@ -32,6 +32,7 @@ DEFAULTS = {
     "initial_error": {"leader": [0.0] * 6, "follower": [0.0] * 3, "per_agent": {}},
     "processes": {"agents_per_process": 1, "simulators": "single"},
     "recording": {"chunk_size": 262144},
+    "links": {"drop": 0.0, "seed_offset": 1},   # lossy plant<->controller links (issue 5; N25)
 }
 CHANNELS = {"leader": {"velocity": slice(4, 6), "all": slice(0, 6)},
             "follower": {"velocity": slice(15, 27), "all": slice(0, 27)}}
@@ -239,6 +240,9 @@ def _build(path: Path, text: str, cfg: dict) -> Scenario:
         ie["follower"] = _vector(f"{w}: initial_error.follower", ie["follower"], 3)
         if not isinstance(ie["per_agent"], dict):
             raise ScenarioError(f"{w}: initial_error.per_agent: expected a mapping agent id -> vector")
+        drop = positive_scalar(f"{w}: links.drop", cfg["links"]["drop"], allow_zero=True)
+        if drop >= 1.0:
+            raise ScenarioError(f"{w}: links.drop: expected a probability in [0, 1), got {drop}")
         pr = cfg["processes"]
         app = pr["agents_per_process"]
         if isinstance(app, bool) or not isinstance(app, int) or app < 1:

@@ -290,7 +290,10 @@ class DdsPublisher:
 
 
 class DdsSubscription:
-    def __init__(self, node, type_name: str, topic: str, callback, qos):
+    """`raw=True`: the callback gets the sample's serialized CDR bytes (as rclpy's raw=True),
+    without deserializing — what a recorder needs."""
+
+    def __init__(self, node, type_name: str, topic: str, callback, qos, raw: bool = False):
         from cyclonedds.core import ReadCondition, SampleState, ViewState, InstanceState
         from cyclonedds.sub import DataReader
         self.type_name, self.topic, self.callback = type_name, topic, callback
@@ -300,10 +303,22 @@ class DdsSubscription:
         self._reader = DataReader(node._domain.participant, dds_topic, qos_mod.to_dds(p))
         self._cond = ReadCondition(self._reader, SampleState.Any | ViewState.Any | InstanceState.Any)
         self._n = p.depth if p.history == "keep_last" else 256
+        self.raw = bool(raw)
 
     def take(self) -> int:
         """Take every sample; run the callback on the valid ones. Returns the number run."""
         ran = 0
+        if self.raw:
+            from cyclonedds.core import InstanceState, SampleState, ViewState
+            from cyclonedds._clayer import ddspy_take
+            ret = ddspy_take(self._reader._ref, SampleState.Any | ViewState.Any | InstanceState.Any, self._n)
+            if isinstance(ret, int):
+                raise RuntimeError(f"take on {self.topic} failed ({ret})")
+            for data, info in ret:
+                if info.valid_data:
+                    self.callback(bytes(data))
+                    ran += 1
+            return ran
         for s in self._reader.take(N=self._n):
             info = getattr(s, "sample_info", None)
             if info is None or not info.valid_data or not isinstance(s, self.msg_type):
@@ -365,8 +380,8 @@ class DdsNode:
         self._pubs.append(pub)
         return pub
 
-    def create_subscription(self, type_name, topic: str, callback, qos=qos_mod.STATE) -> DdsSubscription:
-        sub = DdsSubscription(self, _type_name(type_name), self.resolve_topic(topic), callback, qos)
+    def create_subscription(self, type_name, topic: str, callback, qos=qos_mod.STATE, raw: bool = False) -> DdsSubscription:
+        sub = DdsSubscription(self, _type_name(type_name), self.resolve_topic(topic), callback, qos, raw)
         self._waitset.attach(sub._cond)
         self._subs.append(sub)
         return sub
@@ -495,9 +510,9 @@ class RclpyNode:
         return _RclpyPublisher(self._node.create_publisher(
             self.message_type(type_name), topic, qos_mod.to_rclpy(qos)))
 
-    def create_subscription(self, type_name, topic: str, callback, qos=qos_mod.STATE):
+    def create_subscription(self, type_name, topic: str, callback, qos=qos_mod.STATE, raw: bool = False):
         return _RclpySubscription(self._node.create_subscription(
-            self.message_type(type_name), topic, self._counted(callback), qos_mod.to_rclpy(qos)))
+            self.message_type(type_name), topic, self._counted(callback), qos_mod.to_rclpy(qos), raw=raw))
 
     def create_timer(self, period_sec: float, callback):
         return self._node.create_timer(period_sec, self._counted(callback))

@@ -43,6 +43,12 @@ class SimulatorHost:
             self.pub_inj[aid] = node.create_publisher(T_INJECTED, f"/{aid}/injected", qos.STATE)
             self.subs.append(node.create_subscription(T_COMMAND, f"/{aid}/command",
                                                       lambda m, x=aid: self.on_command(x, m), qos.STATE))
+        links = sim.sc.cfg["links"]
+        self.drop_p = float(links["drop"])       # lossy links (issue 5, N25)
+        self.link_rng = {a.agent_id: np.random.default_rng([int(sim.sc.cfg["seed"]), a.team, a.index,
+                                                             int(links["seed_offset"])]) for a in sim.agents}
+        self.link_drops = {a.agent_id: 0 for a in sim.agents}
+        self.cut = set()               # agents whose state or command is lost this step
         self.ext = {}                  # external agent -> (step, X)
         self.ext_subs = [node.create_subscription(T_STATE, f"/{e}/state", lambda m, x=e: self.on_external(x, m), qos.STATE)
                          for e in sim.needs_external()]
@@ -60,6 +66,12 @@ class SimulatorHost:
         except (ValueError, TypeError):
             self.dropped[aid] += 1
             return
+        if aid in self.cut:
+            return                      # its state was lost on the link: no command this step
+        if self.drop_p and self.link_rng[aid].random() < self.drop_p:
+            self.cut.add(aid)           # the command is lost on the link
+            self.link_drops[aid] += 1
+            return
         if int(msg.step) == self.k and aid not in self.cmd:
             self.cmd[aid] = U
             self.rtt_us.append((time.perf_counter() - self.t_published.get(aid, 0.0)) * 1e6)
@@ -73,6 +85,8 @@ class SimulatorHost:
         t, k, f = self.sim.t, self.sim.k, self.f
         self.clock_pub.publish(f.Clock(clock=f.time(t)))
         for a in self.sim.agents:
+            if a.agent_id in self.cut:
+                continue                # lost on the link
             self.pub_state[a.agent_id].publish(f.State(
                 header=f.header(t), agent_id=a.agent_id, team=a.team, index=a.index,
                 role=0 if a.role == "leader" else 1, step=k, state=self.sim.X[a.agent_id].tolist()))
@@ -85,19 +99,25 @@ class SimulatorHost:
         sim = self.sim
         self.k = sim.k
         self.cmd = {}
+        self.cut = set()
+        if self.drop_p:
+            for a in sim.agents:
+                if self.link_rng[a.agent_id].random() < self.drop_p:
+                    self.cut.add(a.agent_id)
+                    self.link_drops[a.agent_id] += 1
         self.publish_states()
         want = len(sim.agents)
         need_ext = sim.needs_external()
         deadline = time.monotonic() + timeout if wall_deadline is None else wall_deadline
         def complete():
-            return len(self.cmd) == want and all(self.ext.get(e, (-1,))[0] == sim.k for e in need_ext)
+            return len(self.cmd) + len(self.cut - set(self.cmd)) >= want and all(self.ext.get(e, (-1,))[0] == sim.k for e in need_ext)
         while not complete() and time.monotonic() < deadline:
             self.node.spin_once(min(0.05, max(0.0, deadline - time.monotonic())))
         for a in sim.agents:
             if a.agent_id in self.cmd:
                 sim.set_command(a.agent_id, self.cmd[a.agent_id])
-            else:
-                self.misses[a.agent_id] += 1           # hold the last command
+            elif a.agent_id not in self.cut:
+                self.misses[a.agent_id] += 1           # hold the last command (timeout)
         for e in need_ext:
             if e in self.ext:
                 sim.external[e] = self.ext[e][1]
@@ -176,11 +196,11 @@ def main(argv=None) -> int:
             el = time.perf_counter() - wall0
             print(f"plant_simulator: t = {sim.t:7.2f} / {sc.duration:g} s  ({100 * sim.k / n:3.0f} %, "
                   f"real-time factor {sim.t / max(el, 1e-9):.2f}, misses {sum(host.misses.values())})", flush=True)
-    host.k = sim.k
+    host.k, host.cut = sim.k, set()
     host.publish_states()                      # the final state
     wall = time.perf_counter() - wall0
     summary = {"steps": sim.k, "t_end": sim.t, "wall_s": wall, "real_time_factor": sim.t / max(wall, 1e-9),
-               "misses": host.misses, "dropped_commands": host.dropped, "failed": sim.failed,
+               "misses": host.misses, "dropped_commands": host.dropped, "link_drops": host.link_drops, "failed": sim.failed,
                "completed": sim.k >= n, "mode": ls["mode"],
                "round_trip_us": {"median": float(np.median(host.rtt_us)) if host.rtt_us else None,
                                  "p99": float(np.percentile(host.rtt_us, 99)) if host.rtt_us else None,

@@ -139,7 +139,7 @@ def run_recorder(output, topics=None, agents=None, scenario=None, scenario_yaml=
             # local only where the publisher offers it (else the QoS would not match)
             q = qos.QosProfile(durability="transient_local" if topic == "/formation/reference"
                                else "volatile", depth=1000)
-            subs.append(node.create_subscription(typ, topic, rec.callback(topic), q))
+            subs.append(node.create_subscription(typ, topic, rec.callback(topic), q, raw=True))
         log(f"[recorder] recording {len(specs)} topics to {out}")
         ready = False
         end = None if duration is None else time.monotonic() + float(duration)

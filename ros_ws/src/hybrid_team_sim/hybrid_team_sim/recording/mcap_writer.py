@@ -497,7 +497,7 @@ class BagWriter:
             return cid
 
     def write(self, topic: str, message, log_time_ns: int, publish_time_ns: int | None = None) -> None:
-        """Append one message (dict, or object with the fields as attributes)."""
+        """Append one message (dict, object with the fields as attributes, or its CDR bytes)."""
         with self._lock:
             self._check_open()
             try:
@@ -506,10 +506,15 @@ class BagWriter:
                 raise ValueError(f"{self.path}: topic {topic!r} was not added (add_topic first)") from None
             log_time = _uint64(log_time_ns, "log_time_ns")
             pub_time = log_time if publish_time_ns is None else _uint64(publish_time_ns, "publish_time_ns")
-            try:
-                data = encoder(message)
-            except CdrEncodeError as exc:
-                raise CdrEncodeError(f"{topic} ({type_name}): {exc}") from None
+            if isinstance(message, (bytes, bytearray, memoryview)):
+                data = bytes(message)              # already ROS 2 CDR (e.g. taken raw from DDS)
+                if len(data) < 4 or data[:2] not in (b"\x00\x01", b"\x00\x00"):
+                    raise CdrEncodeError(f"{topic} ({type_name}): serialized data lacks a CDR header")
+            else:
+                try:
+                    data = encoder(message)
+                except CdrEncodeError as exc:
+                    raise CdrEncodeError(f"{topic} ({type_name}): {exc}") from None
             seq = self.message_counts[topic] & 0xFFFFFFFF
             if self._chunk_started is None:
                 self._chunk_started = time.monotonic()

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import sys
 import threading
+import struct
 import time
 from collections.abc import Mapping
 
@@ -57,10 +58,24 @@ def _stamp_ns(stamp) -> int | None:
     return ns if ns >= 0 else None
 
 
+def _raw_stamp_ns(data) -> int | None:
+    """Header stamp (or Clock.clock) of a little-endian CDR message: the first field of every
+    recorded type is a builtin_interfaces/Time (int32 sec, uint32 nanosec) right after the
+    4-byte encapsulation header."""
+    if len(data) < 12 or data[1] != 1:
+        return None
+    sec, nsec = struct.unpack_from("<iI", data, 4)
+    return sec * 1_000_000_000 + nsec if sec >= 0 else None
+
+
+_DIRECT = object()        # default: encode message objects directly (no dict round trip)
+
+
 class Recorder:
     """Write received messages of `topics` [(topic, type_name)] into `writer`.
 
-    `to_dict`: message object -> dict (default transport.idl.to_dict; dicts pass through);
+    `to_dict`: message object -> dict (default: none, the CDR encoder reads the object's attributes;
+    dicts pass through);
     `qos_yaml`: topic -> offered_qos_profiles YAML stored per channel (default: what our nodes
     offer, mcap_writer.default_qos_yaml); `strict`: re-raise encoding errors instead of counting
     them (I/O errors always raise: the recording cannot continue)."""
@@ -71,10 +86,7 @@ class Recorder:
         self.clock = clock
         self.strict = strict
         self._log = log or (lambda text: print(text, file=sys.stderr, flush=True))
-        if to_dict is None:
-            from hybrid_team_control.transport import idl
-            to_dict = idl.to_dict
-        self._to_dict = to_dict
+        self._to_dict = _DIRECT if to_dict is None else to_dict
         self.topics = {}
         for topic, typ in topics:
             typ = msg_defs.normalize(typ)
@@ -105,14 +117,22 @@ class Recorder:
                 return False
             self.received[topic] += 1
             try:
-                d = msg if isinstance(msg, Mapping) else self._to_dict(msg, self.topics[topic])
-                if "header" in d:
-                    pub = _stamp_ns(d["header"].get("stamp") if isinstance(d["header"], Mapping)
-                                    else None)
-                elif "clock" in d and isinstance(d["clock"], Mapping):
-                    pub = _stamp_ns(d["clock"])
-                else:
-                    pub = None
+                if isinstance(msg, (bytes, bytearray, memoryview)):
+                    d = msg                      # raw CDR from the reader: stamp at offset 4 (N25)
+                    pub = _raw_stamp_ns(msg)
+                elif isinstance(msg, Mapping) or self._to_dict is not _DIRECT:
+                    d = msg if isinstance(msg, Mapping) else self._to_dict(msg, self.topics[topic])
+                    if "header" in d:
+                        pub = _stamp_ns(d["header"].get("stamp") if isinstance(d["header"], Mapping)
+                                        else None)
+                    elif "clock" in d and isinstance(d["clock"], Mapping):
+                        pub = _stamp_ns(d["clock"])
+                    else:
+                        pub = None
+                else:                            # message object: encoded from its attributes
+                    d = msg                      # (half the cost of going through a dict)
+                    st = getattr(getattr(msg, "header", None), "stamp", None) or getattr(msg, "clock", None)
+                    pub = None if st is None else int(st.sec) * 1_000_000_000 + int(st.nanosec)
                 self.writer.write(topic, d, t, t if pub is None else pub)
             except BagWriteError:
                 self.failed[topic] += 1

@@ -1,0 +1,123 @@
+"""The distributed closed loop (issue 4): the reduced scenario launched as separate OS processes
+over Cyclone DDS, recorded, and read back with `rosbags` (not our reader).
+
+Thresholds (measured on this 2-core machine, with margin): see each assertion.
+"""
+import random
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from rosbags.highlevel import AnyReader
+
+from hybrid_team_sim.launcher import launch
+
+SMALL = Path("tests/data/scenario_small.yaml")
+pytestmark = pytest.mark.slow
+
+
+def _domain() -> int:
+    return random.randint(100, 200)
+
+
+def _read(path: Path) -> dict:
+    """topic -> list of decoded messages, via rosbags with the schemas stored in the file."""
+    out = {}
+    with AnyReader([path]) as reader:
+        for conn, _, raw in reader.messages():
+            out.setdefault(conn.topic, []).append(reader.deserialize(raw, conn.msgtype))
+    return out
+
+
+def _scenario(tmp_path, **top) -> Path:
+    cfg = yaml.safe_load(SMALL.read_text())
+    cfg["gains"]["dir"] = str(Path("design/gains").resolve())
+    cfg.update(top)
+    p = tmp_path / "scenario.yaml"
+    p.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    return p
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("run")
+    bag = d / "small.mcap"
+    res = launch(_scenario(d), record=str(bag), domain_id=_domain(), localhost=True, log=lambda m: None)
+    return res, bag, _read(bag)
+
+
+def test_every_agent_commanded_every_step_without_timeouts(small_run):
+    res, _, msgs = small_run
+    s = res["summary"]
+    assert s["completed"] and res["died"] == [] and not s["failed"]
+    assert sum(s["misses"].values()) == 0                     # no step timed out
+    n = s["steps"]
+    agents = [t.split("/")[1] + "/" + t.split("/")[2] for t in msgs if t.endswith("/command")]
+    assert len(agents) == 6
+    for a in agents:
+        steps = [m.step for m in msgs[f"/{a}/command"]]
+        assert set(range(n)) <= set(steps), a                  # commanded at the control rate
+        st = msgs[f"/{a}/state"]
+        assert [m.step for m in st] == list(range(n + 1))
+        dt = np.diff([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in st])
+        assert np.allclose(dt, 0.01, atol=1e-9)                # 100 Hz simulated time
+    assert len(msgs["/clock"]) >= n
+
+
+def test_formation_errors_fall_below_thresholds(small_run):
+    _, _, msgs = small_run
+    for topic, diag in msgs.items():
+        if not topic.endswith("/diagnostics"):
+            continue
+        t = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in diag])
+        pos = np.array([m.position_error for m in diag])
+        late = t >= 8.0                                        # after the transient
+        leader = "/leader/" in topic
+        bound = 0.15 if leader else 0.15
+        assert pos[late].max() < bound, (topic, pos[late].max())
+        assert pos[late].max() < pos[t < 1.0].max() + 0.05, topic   # it does not grow
+        assert all(m.dropped_inputs == 0 for m in diag)
+
+
+def test_same_seed_gives_identical_recorded_states(tmp_path):
+    sc = _scenario(tmp_path, duration=2.0)
+    runs = []
+    for k in range(2):
+        bag = tmp_path / f"det{k}.mcap"
+        res = launch(sc, record=str(bag), domain_id=_domain(), localhost=True, log=lambda m: None)
+        assert res["summary"]["completed"]
+        runs.append({t: [(m.step, list(m.state)) for m in v] for t, v in _read(bag).items() if t.endswith("/state")})
+    assert runs[0].keys() == runs[1].keys() and len(runs[0]) == 6
+    for topic in runs[0]:
+        assert runs[0][topic] == runs[1][topic], topic        # bit-identical
+
+
+def test_malformed_inputs_are_dropped_counted_and_the_node_keeps_running(tmp_path, monkeypatch):
+    from hybrid_team_control.runtime.messages import T_STATE, Factory
+    from hybrid_team_control.transport.node import create_node
+
+    monkeypatch.setenv("ROS_LOCALHOST_ONLY", "1")              # discover like the launched nodes
+    dom = _domain()
+    bag = tmp_path / "bad.mcap"
+    result = {}
+    th = threading.Thread(target=lambda: result.update(launch(
+        _scenario(tmp_path, duration=5.0), record=str(bag), domain_id=dom, localhost=True, log=lambda m: None)))
+    th.start()
+    node = create_node("injector", domain_id=dom)
+    f = Factory(node)
+    pub = node.create_publisher(T_STATE, "/team1/follower1/state")
+    seen = []
+    node.create_subscription("rosgraph_msgs/msg/Clock", "/clock", lambda m: seen.append(m.clock.sec))
+    assert node.wait_for(lambda: seen and seen[-1] >= 1, 120.0)  # the run is going (t >= 1 s)
+    aid = "team1/follower1"
+    for bad in ([float("nan")] * 27, [0.0] * 5):
+        pub.publish(f.State(header=f.header(1.0), agent_id=aid, team=1, index=1, role=1, step=10 ** 6, state=bad))
+    th.join(120)
+    node.destroy()
+    assert result["summary"]["completed"] and result["died"] == []
+    diag = _read(bag)[f"/{aid}/diagnostics"]
+    assert diag[-1].dropped_inputs >= 2                         # both counted
+    assert diag[-1].step >= 399                                 # and it kept controlling
