@@ -92,6 +92,9 @@ class Launch:
     def _check_deaths(self):
         for p in self.procs:
             if p.popen and p.popen.poll() is not None and not p.reported and not p.expected_exit:
+                if p.name.startswith("plant_simulator") and p.popen.returncode == 0:
+                    p.expected_exit = True       # a simulator that finished its run
+                    continue
                 p.reported = True
                 self.died.append((p.name, p.popen.returncode))
                 tail = "\n    ".join(p.lines[-8:])

@@ -49,7 +49,8 @@ class SimulatorHost:
                                                              int(links["seed_offset"])]) for a in sim.agents}
         self.link_drops = {a.agent_id: 0 for a in sim.agents}
         self.cut = set()               # agents whose state or command is lost this step
-        self.ext = {}                  # external agent -> (step, X)
+        self.ext = {}                  # external agent -> {step: X}
+        self.ext_misses = 0
         self.ext_subs = [node.create_subscription(T_STATE, f"/{e}/state", lambda m, x=e: self.on_external(x, m), qos.STATE)
                          for e in sim.needs_external()]
 
@@ -77,9 +78,14 @@ class SimulatorHost:
             self.rtt_us.append((time.perf_counter() - self.t_published.get(aid, 0.0)) * 1e6)
 
     def on_external(self, aid: str, msg) -> None:
+        """A coupled agent simulated by another process: its state by step (the other simulator
+        may already be one step ahead)."""
         X = vec(msg.state)
         if X.size and np.all(np.isfinite(X)):
-            self.ext[aid] = (int(msg.step), X)
+            by_step = self.ext.setdefault(aid, {})
+            by_step[int(msg.step)] = X
+            for old in [k for k in by_step if k < self.k - 2]:
+                del by_step[old]
 
     def publish_states(self) -> None:
         t, k, f = self.sim.t, self.sim.k, self.f
@@ -110,7 +116,7 @@ class SimulatorHost:
         need_ext = sim.needs_external()
         deadline = time.monotonic() + timeout if wall_deadline is None else wall_deadline
         def complete():
-            return len(self.cmd) + len(self.cut - set(self.cmd)) >= want and all(self.ext.get(e, (-1,))[0] == sim.k for e in need_ext)
+            return len(self.cmd) + len(self.cut - set(self.cmd)) >= want and all(sim.k in self.ext.get(e, {}) for e in need_ext)
         while not complete() and time.monotonic() < deadline:
             self.node.spin_once(min(0.05, max(0.0, deadline - time.monotonic())))
         for a in sim.agents:
@@ -119,8 +125,12 @@ class SimulatorHost:
             elif a.agent_id not in self.cut:
                 self.misses[a.agent_id] += 1           # hold the last command (timeout)
         for e in need_ext:
-            if e in self.ext:
-                sim.external[e] = self.ext[e][1]
+            by_step = self.ext.get(e, {})
+            if sim.k in by_step:
+                sim.external[e] = by_step[sim.k]
+            elif by_step:                              # not heard this step: its latest state
+                sim.external[e] = by_step[max(by_step)]
+                self.ext_misses += 1
         exo = sim.exogenous()
         f, t = self.f, sim.t
         for aid, (v, c) in exo.items():
@@ -200,7 +210,8 @@ def main(argv=None) -> int:
     host.publish_states()                      # the final state
     wall = time.perf_counter() - wall0
     summary = {"steps": sim.k, "t_end": sim.t, "wall_s": wall, "real_time_factor": sim.t / max(wall, 1e-9),
-               "misses": host.misses, "dropped_commands": host.dropped, "link_drops": host.link_drops, "failed": sim.failed,
+               "misses": host.misses, "dropped_commands": host.dropped, "link_drops": host.link_drops,
+               "external_state_misses": host.ext_misses, "failed": sim.failed,
                "completed": sim.k >= n, "mode": ls["mode"],
                "round_trip_us": {"median": float(np.median(host.rtt_us)) if host.rtt_us else None,
                                  "p99": float(np.percentile(host.rtt_us, 99)) if host.rtt_us else None,

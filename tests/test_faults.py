@@ -1,0 +1,182 @@
+"""Faults and scale-out (issue 5), each on the reduced scenario launched as separate processes:
+per-team simulators vs one, a killed and restarted follower controller, a SIGKILLed recorder,
+lossy links, a restarted leader_reference, and the free-running real-time mode."""
+import os
+import random
+import signal
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from rosbags.highlevel import AnyReader
+
+from hybrid_team_control.runtime.scenario import load_scenario
+from hybrid_team_sim.launcher import Launch, node_environment
+from hybrid_team_sim.recording.bag import load_run
+
+SMALL = Path("tests/data/scenario_small.yaml")
+pytestmark = pytest.mark.slow
+
+
+def _scenario(tmp_path, name="s", **top):
+    cfg = yaml.safe_load(SMALL.read_text())
+    cfg["gains"]["dir"] = str(Path("design/gains").resolve())
+    for k, v in top.items():
+        if isinstance(v, dict) and isinstance(cfg.get(k), dict):
+            cfg[k].update(v)
+        else:
+            cfg[k] = v
+    p = tmp_path / f"{name}.yaml"
+    p.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    return p
+
+
+def _start(tmp_path, scen: Path, bag: Path):
+    sc = load_scenario(scen)
+    L = Launch(sc, str(scen), str(bag), env=node_environment(True, random.randint(100, 200)), log=lambda m: None)
+    out = {}
+    th = threading.Thread(target=lambda: out.update(L.run()))
+    th.start()
+    return L, th, out
+
+
+def _sim_time(L) -> float:
+    """Latest simulated time the simulator printed (progress lines every 10 %)."""
+    t = 0.0
+    for p in L.procs:
+        if p.name.startswith("plant_simulator"):
+            for line in list(p.lines):
+                if line.startswith("plant_simulator: t ="):
+                    t = max(t, float(line.split("=")[1].split("/")[0]))
+    return t
+
+
+def _wait(pred, timeout=180.0):
+    t0 = time.monotonic()
+    while not pred():
+        assert time.monotonic() - t0 < timeout, "timed out"
+        time.sleep(0.05)
+
+
+def _states(bag: Path) -> dict:
+    out = {}
+    with AnyReader([bag]) as r:
+        for c, _, raw in r.messages():
+            if c.topic.endswith("/state"):
+                m = r.deserialize(raw, c.msgtype)
+                out.setdefault(c.topic, {})[m.step] = np.array(m.state)
+    return out
+
+
+def test_per_team_simulators_agree_with_one_simulator(tmp_path):
+    bags = {}
+    for mode in ("single", "per_team"):
+        scen = _scenario(tmp_path, mode, duration=2.0, processes={"simulators": mode})
+        bags[mode] = tmp_path / f"{mode}.mcap"
+        L, th, out = _start(tmp_path, scen, bags[mode])
+        th.join(300)
+        assert out["summary"]["completed"] and out["died"] == []
+        if mode == "per_team":
+            assert sum(p.name.startswith("plant_simulator_team") for p in L.procs) == 2
+    a, b = _states(bags["single"]), _states(bags["per_team"])
+    assert a.keys() == b.keys() and len(a) == 6
+    worst = max(np.abs(a[t][k] - b[t][k]).max() for t in a for k in a[t])
+    assert worst < 1e-9, worst                 # stated tolerance; the arithmetic is the same
+
+
+def test_killed_follower_controller_misses_are_counted_and_a_restart_rejoins(tmp_path):
+    scen = _scenario(tmp_path, duration=8.0, lockstep={"timeout": 0.1})
+    bag = tmp_path / "kill.mcap"
+    L, th, out = _start(tmp_path, scen, bag)
+    victim = next(p for p in L.procs if p.name == "agent_controller_team1_follower1")
+    _wait(lambda: _sim_time(L) >= 1.6)
+    os.killpg(victim.popen.pid, signal.SIGKILL)
+    time.sleep(0.5)
+    victim.popen = subprocess.Popen(victim.argv, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                                    stderr=subprocess.DEVNULL, text=True, env=L.env, start_new_session=True)
+    victim.reported = False
+    th.join(600)
+    s = out["summary"]
+    assert s["completed"] and not s["failed"]
+    assert s["misses"]["team1/follower1"] > 0                 # counted while it was down
+    assert all(v == 0 for k, v in s["misses"].items() if k != "team1/follower1")
+    assert ("agent_controller_team1_follower1", -9) in out["died"]   # reported
+    run = load_run(bag)                                         # rosbags reads it (complete file)
+    a = run.agents["team1/follower1"]
+    gap = np.flatnonzero(np.diff(a.diag_step) > 1)
+    assert gap.size >= 1                                        # a hole in its diagnostics ...
+    rejoin = a.diag_t[gap[0] + 1]
+    after = a.position_error[a.diag_t > rejoin + 3.0]
+    assert after.size > 50 and after[-1] < 0.2                 # ... then it controls again
+
+
+def test_recorder_sigkill_leaves_a_readable_bag_and_report_works(tmp_path):
+    scen = _scenario(tmp_path, duration=5.0)
+    bag = tmp_path / "cut.mcap"
+    L, th, out = _start(tmp_path, scen, bag)
+    rec = next(p for p in L.procs if p.name == "recorder")
+    _wait(lambda: _sim_time(L) >= 2.0)
+    os.killpg(rec.popen.pid, signal.SIGKILL)
+    th.join(300)
+    assert out["summary"]["completed"]                          # the loop does not need the recorder
+    run = load_run(bag)
+    assert run.truncated and len(run.agents) == 6
+    assert run.agents["team1/leader"].state_t.max() >= 1.0     # at most the last chunk lost
+    from hybrid_team_sim.report.report import main as report_main
+    assert report_main([str(bag), "--out", str(tmp_path / "rep"), "--labels", "hinf",
+                        "--gains-dir", str(Path("design/gains").resolve())]) == 0
+    assert (tmp_path / "rep" / "report.md").stat().st_size > 0
+
+
+def test_lossy_links_ten_percent_drops_still_converge(tmp_path):
+    scen = _scenario(tmp_path, duration=8.0, links={"drop": 0.1}, lockstep={"timeout": 0.5})
+    bag = tmp_path / "lossy.mcap"
+    L, th, out = _start(tmp_path, scen, bag)
+    th.join(600)
+    s = out["summary"]
+    assert s["completed"] and not s["failed"] and sum(s["misses"].values()) == 0
+    assert all(v > 0 for v in s["link_drops"].values())
+    with AnyReader([bag]) as r:
+        last = {}
+        for c, _, raw in r.messages():
+            if c.topic.endswith("/diagnostics"):
+                last[c.topic] = r.deserialize(raw, c.msgtype)
+    assert len(last) == 6
+    for topic, m in last.items():
+        assert m.lost_inputs > 0, topic                         # drops counted in the diagnostics
+        assert m.position_error < 0.2, (topic, m.position_error)
+
+
+def test_restarted_leader_reference_agents_keep_the_last_reference_and_resume(tmp_path):
+    scen = _scenario(tmp_path, duration=6.0, lockstep={"timeout": 0.2})
+    bag = tmp_path / "ref.mcap"
+    L, th, out = _start(tmp_path, scen, bag)
+    ref = next(p for p in L.procs if p.name == "leader_reference")
+    _wait(lambda: _sim_time(L) >= 1.2)
+    os.killpg(ref.popen.pid, signal.SIGKILL)
+    time.sleep(1.5)
+    ref.popen = subprocess.Popen(ref.argv, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                                 stderr=subprocess.DEVNULL, text=True, env=L.env, start_new_session=True)
+    th.join(600)
+    s = out["summary"]
+    assert s["completed"] and not s["failed"]
+    run = load_run(bag)
+    for a in run.agents.values():
+        assert a.missed_deadlines[-1] > 0                       # stale reference steps counted
+        assert np.all(np.diff(a.diag_step) >= 1)
+        assert a.position_error[-1] < 0.2, a.agent_id           # resumed tracking
+
+
+def test_free_running_real_time_mode(tmp_path):
+    scen = _scenario(tmp_path, duration=3.0, lockstep={"mode": "realtime", "timeout": 1.0})
+    bag = tmp_path / "rt.mcap"
+    L, th, out = _start(tmp_path, scen, bag)
+    th.join(300)
+    s = out["summary"]
+    assert s["completed"] and s["mode"] == "realtime"
+    assert 0.5 < s["real_time_factor"] <= 1.02                 # paced by the wall clock
+    assert isinstance(sum(s["misses"].values()), int)           # deadline misses are counted
