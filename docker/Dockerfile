@@ -38,6 +38,8 @@ RUN python3 -m venv --system-site-packages "$VIRTUAL_ENV" \
 # The venv's empy 4 shadows apt's empy 3 for rosidl; Jazzy's rosidl supports both since 4.6.5.
 WORKDIR /ws
 COPY ros_ws/src ./src
+# the precomputed gains: the scenario files name design/gains, resolved from the working directory
+COPY design ./design
 RUN source /opt/ros/jazzy/setup.bash \
  && /opt/venv/bin/colcon build --cmake-args -DPython3_EXECUTABLE=/opt/venv/bin/python3 \
  && rm -rf build log
