@@ -30,9 +30,9 @@ formation:
   leader_path:
     type: sine
     length: 34.0
-    amplitude: 1.5
+    amplitude: 1.0
     wavelength: 16.0
-    speed: 0.2
+    speed: 0.15
     ramp_time: 5.0
   duration: 170.0
   offset_transition_time: 20.0   # slow enough that no leader reference reverses (N20/N25)
@@ -40,14 +40,14 @@ formation:
   obstacles:
     - {center: [9.2, -0.4], radius: 0.3}
   teams:
-    - followers: &followers
-        - {offset: {frame: leader, keyframes: [[0, [-0.8, 0.7]], [80, [-1.2, 2.5]]]}}
-        - {offset: {frame: leader, keyframes: [[0, [-0.8, -0.7]], [80, [-1.2, -2.5]]]}}
-        - {offset: {frame: leader, keyframes: [[0, [-1.6, 0.7]], [80, [-1.2, 1.5]]]}}
-        - {offset: {frame: leader, keyframes: [[0, [-1.6, -0.7]], [80, [-1.2, -1.5]]]}}
-        - {offset: {frame: leader, keyframes: [[0, [-2.4, 0.7]], [80, [-1.2, 0.5]]]}}
-        - {offset: {frame: leader, keyframes: [[0, [-2.4, -0.7]], [80, [-1.2, -0.5]]]}}
-    - leader_offset: [[0, [0.0, 5.0]], [80, [-1.0, 4.0]]]
+    - followers: &followers       # two columns behind the trailer -> a wider wedge at 80 s
+        - {offset: {frame: leader, keyframes: [[0, [-0.8, 0.7]], [80, [-0.6, 1.2]]]}}
+        - {offset: {frame: leader, keyframes: [[0, [-0.8, -0.7]], [80, [-0.6, -1.2]]]}}
+        - {offset: {frame: leader, keyframes: [[0, [-1.6, 0.7]], [80, [-1.4, 1.3]]]}}
+        - {offset: {frame: leader, keyframes: [[0, [-1.6, -0.7]], [80, [-1.4, -1.3]]]}}
+        - {offset: {frame: leader, keyframes: [[0, [-2.4, 0.7]], [80, [-2.2, 1.2]]]}}
+        - {offset: {frame: leader, keyframes: [[0, [-2.4, -0.7]], [80, [-2.2, -1.2]]]}}
+    - leader_offset: [[0, [0.0, 5.0]], [80, [-0.5, 4.0]]]
       followers: *followers
-    - leader_offset: [[0, [0.0, -5.0]], [80, [-1.0, -4.0]]]
+    - leader_offset: [[0, [0.0, -5.0]], [80, [-0.5, -4.0]]]
       followers: *followers

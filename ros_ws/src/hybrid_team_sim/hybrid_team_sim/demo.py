@@ -51,9 +51,14 @@ def run_demo(out_dir, controller: str = "both", duration: float | None = None, s
             raise RuntimeError(f"{kind} run did not complete: {res['died'] or 'simulator stopped'}")
         bags.append(str(bag))
     log("[demo] computing metrics and figures from the recorded MCAP ...")
-    from hybrid_team_control.runtime.scenario import load_scenario as _ls
-    gdir = _ls(scen, check_gain_files=False).cfg["gains"]["dir"]
-    rc = report_main([*bags, "--out", str(out), "--labels", *kinds, "--gains-dir", gdir])
+    sc = load_scenario(scen, check_gain_files=False).with_overrides(duration=duration)
+    extra = []
+    steps = sc.cfg["disturbance"]["steps"]
+    if steps:                                  # the H-inf vs H2 comparison window: the first step load
+        t0, t1 = float(steps[0]["start"]), float(steps[0]["end"])
+        extra = ["--step-window", str(t0), str(min(sc.duration, t1 + (t1 - t0)))]
+    rc = report_main([*bags, "--out", str(out), "--labels", *kinds, "--gains-dir", sc.cfg["gains"]["dir"],
+                      *extra])
     if rc != 0:
         raise RuntimeError(f"report failed (exit {rc})")
     (out / "demo.json").write_text(json.dumps(results, indent=1))

@@ -11,6 +11,8 @@ import signal
 import sys
 import time
 
+import numpy as np
+
 from ..runtime.controller import AgentController
 from ..runtime.messages import (REFERENCE_QOS, T_COMMAND, T_DIAG, T_REF, T_STATE, Factory, finite_time, vec)
 from ..runtime.scenario import ScenarioError, load_scenario
@@ -24,6 +26,7 @@ class ControllerHost:
     def __init__(self, node, scenario, agent_ids, gain_kind, pending_timeout):
         self.node, self.f = node, Factory(node)
         self.pending_timeout = pending_timeout
+        self.failures = 0
         self.ctrl, self.pub_cmd, self.pub_diag, self.subs, self.pending = {}, {}, {}, [], {}
         for aid in agent_ids:
             spec = scenario.agent(aid)
@@ -73,7 +76,18 @@ class ControllerHost:
         for aid in list(self.pending):
             step, t, X, since = self.pending[aid]
             late = force or now - since > self.pending_timeout
-            out = self.ctrl[aid].step(step, t, X, allow_stale=late)
+            try:
+                out = self.ctrl[aid].step(step, t, X, allow_stale=late)
+            except (ValueError, FloatingPointError, ArithmeticError, np.linalg.LinAlgError) as exc:
+                # e.g. a posture outside the model's operating region: no command for this step
+                # (the simulator holds the last one), counted, and the node keeps running
+                self.ctrl[aid].drop(f"control step {step} failed: {exc}")
+                self.failures += 1
+                if self.failures in (1, 10, 100) or self.failures % 1000 == 0:
+                    print(f"agent_controller {aid}: control step {step} failed ({self.failures} so far): {exc}",
+                          file=sys.stderr, flush=True)
+                out = None
+                late = True
             if out is None and not late:
                 continue
             del self.pending[aid]

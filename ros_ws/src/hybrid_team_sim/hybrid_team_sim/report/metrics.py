@@ -574,6 +574,10 @@ def agent_attenuation(run, agent, sig, gains, cfg) -> dict:
     E, U = sig["error_state"], sig["feedback"]
     if E is None or E.shape[0] < 2:
         return {"available": False, "reason": "no recorded error_state (diagnostics)"}
+    if "lmi_states" in g and E.shape[1] != W.shape[0]:
+        keep = np.asarray(g["lmi_states"], int)       # the LMI state of the design (N21): the
+        if keep.size == W.shape[0] and keep.max() < E.shape[1]:   # other coordinates are parameters
+            E = E[:, keep]
     if E.shape[1] != W.shape[0]:
         return {"available": False, "reason": f"error_state has {E.shape[1]} entries, W is {W.shape}"}
     t = sig["t"]

@@ -1,0 +1,105 @@
+"""Scale-out benchmark (issue 5): N teams x (1 + 20) agents at 50 Hz, lock-step over DDS, with
+composition (one controller process per team) and per-team simulators; the real-time factor, CPU
+time and resident memory of the node set, for 1, 5 and 10 teams (21, 105, 210 agents), side by side.
+Target (issue 5): 210 agents at >= 1x real time at 50 Hz.
+
+    .venv/bin/python bench/scale.py [--teams 1 5 10] [--duration 2]
+"""
+import argparse
+import random
+import resource
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def scenario(teams: int, duration: float) -> dict:
+    followers = [{"offset": {"frame": "leader", "keyframes": [[0, [-0.8 - 0.6 * (j // 2), 0.6 if j % 2 else -0.6]]]}}
+                 for j in range(20)]
+    return {
+        "version": 1, "name": f"scale-{teams}x21", "duration": duration, "seed": 1,
+        "rates": {"control": 50.0, "integration_step": 0.02, "reference_lookahead": 10},
+        "lockstep": {"mode": "lockstep", "timeout": 5.0, "start_timeout": 300.0},
+        "gains": {"dir": str(ROOT / "design/gains"), "kind": "hinf"},
+        "disturbance": {"variance": 0.01, "channels": "velocity", "steps": []},
+        "coupling": {"gain": 0.01, "channels": "velocity"},
+        "processes": {"agents_per_process": 21, "simulators": "per_team"},
+        "formation": {
+            "leader_path": {"type": "sine", "length": 20.0, "amplitude": 0.5, "wavelength": 10.0,
+                            "speed": 0.15, "ramp_time": 2.0},
+            "duration": 100.0,
+            "teams": [{"followers": followers}] + [{"leader_offset": [0.0, 8.0 * i], "followers": followers}
+                                                    for i in range(1, teams)],
+        },
+    }
+
+
+def children_usage():
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def rss_sampler(launch, out, stop):
+    import os
+    peak = 0
+    while not stop.is_set():
+        total = 0
+        for p in launch.procs:
+            try:
+                with open(f"/proc/{p.popen.pid}/status") as f:
+                    for line in f:
+                        if line.startswith("VmRSS:"):
+                            total += int(line.split()[1])
+            except (OSError, AttributeError):
+                pass
+        peak = max(peak, total)
+        time.sleep(0.5)
+    out["rss_mib"] = peak / 1024
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--teams", type=int, nargs="+", default=[1, 5, 10])
+    ap.add_argument("--duration", type=float, default=2.0, help="simulated seconds per size [2]")
+    a = ap.parse_args(argv)
+    from hybrid_team_control.runtime.scenario import load_scenario
+    from hybrid_team_sim.launcher import Launch, node_environment
+    rows = []
+    for teams in a.teams:
+        d = Path(tempfile.mkdtemp(prefix="bench-scale-"))
+        f = d / "s.yaml"
+        f.write_text(yaml.safe_dump(scenario(teams, a.duration), sort_keys=False))
+        sc = load_scenario(f)
+        L = Launch(sc, str(f), None, env=node_environment(True, random.randint(100, 200)), log=lambda m: None)
+        cpu0, t0 = children_usage(), time.perf_counter()
+        mem, stop = {}, threading.Event()
+        th = threading.Thread(target=rss_sampler, args=(L, mem, stop), daemon=True)
+        th.start()
+        res = L.run(ready_timeout=600)
+        stop.set()
+        th.join()
+        wall, cpu = time.perf_counter() - t0, children_usage() - cpu0
+        s = res["summary"] or {}
+        rows.append((len(sc.agents), len(L.procs), s.get("real_time_factor", float("nan")), s.get("wall_s", float("nan")),
+                     wall, cpu, mem.get("rss_mib", float("nan")), sum((s.get("misses") or {}).values())))
+        print(f"{len(sc.agents):4d} agents: RTF {rows[-1][2]:.3f}", flush=True)
+    print("\nagents  processes  RTF(lock-step, 50 Hz)  sim wall [s]  launch wall [s]  CPU [s]  peak RSS [MiB]  misses")
+    for r in rows:
+        print(f"{r[0]:6d}  {r[1]:9d}  {r[2]:21.3f}  {r[3]:12.1f}  {r[4]:15.1f}  {r[5]:7.1f}  {r[6]:14.0f}  {r[7]:6d}")
+    if len(rows) > 1:
+        base = rows[0]
+        for r in rows[1:]:
+            print(f"{r[0]} vs {base[0]} agents: x{r[0] / base[0]:.0f} agents -> RTF x{r[2] / base[2]:.2f}, "
+                  f"RSS x{r[6] / base[6]:.1f}")
+    print("target: 210 agents at >= 1x real time (50 Hz control)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
