@@ -62,6 +62,17 @@ def _wait(pred, timeout=180.0):
         time.sleep(0.05)
 
 
+def _kill_and_restart(L, name: str, at_sim_time: float, down_s: float) -> None:
+    """SIGKILL process `name` once the run reaches `at_sim_time`, start it again `down_s` later
+    with the same command line (what a supervisor would do)."""
+    proc = next(p for p in L.procs if p.name == name)
+    _wait(lambda: _sim_time(L) >= at_sim_time)
+    os.killpg(proc.popen.pid, signal.SIGKILL)
+    time.sleep(down_s)
+    proc.popen = subprocess.Popen(proc.argv, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.DEVNULL, text=True, env=L.env, start_new_session=True)
+
+
 def _states(bag: Path) -> dict:
     out = {}
     with AnyReader([bag]) as r:
@@ -92,13 +103,7 @@ def test_killed_follower_controller_misses_are_counted_and_a_restart_rejoins(tmp
     scen = _scenario(tmp_path, duration=8.0, lockstep={"timeout": 0.1})
     bag = tmp_path / "kill.mcap"
     L, th, out = _start(tmp_path, scen, bag)
-    victim = next(p for p in L.procs if p.name == "agent_controller_team1_follower1")
-    _wait(lambda: _sim_time(L) >= 1.6)
-    os.killpg(victim.popen.pid, signal.SIGKILL)
-    time.sleep(0.5)
-    victim.popen = subprocess.Popen(victim.argv, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
-                                    stderr=subprocess.DEVNULL, text=True, env=L.env, start_new_session=True)
-    victim.reported = False
+    _kill_and_restart(L, "agent_controller_team1_follower1", at_sim_time=1.6, down_s=0.5)
     th.join(600)
     s = out["summary"]
     assert s["completed"] and not s["failed"]
@@ -155,12 +160,7 @@ def test_restarted_leader_reference_agents_keep_the_last_reference_and_resume(tm
     scen = _scenario(tmp_path, duration=6.0, lockstep={"timeout": 0.2})
     bag = tmp_path / "ref.mcap"
     L, th, out = _start(tmp_path, scen, bag)
-    ref = next(p for p in L.procs if p.name == "leader_reference")
-    _wait(lambda: _sim_time(L) >= 1.2)
-    os.killpg(ref.popen.pid, signal.SIGKILL)
-    time.sleep(1.5)
-    ref.popen = subprocess.Popen(ref.argv, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
-                                 stderr=subprocess.DEVNULL, text=True, env=L.env, start_new_session=True)
+    _kill_and_restart(L, "leader_reference", at_sim_time=1.2, down_s=1.5)
     th.join(600)
     s = out["summary"]
     assert s["completed"] and not s["failed"]
