@@ -27,6 +27,7 @@ class ControllerHost:
         self.node, self.f = node, Factory(node)
         self.pending_timeout = pending_timeout
         self.failures = 0
+        self.last_torque = {}          # agent -> last torque published (held when a step fails)
         self.ctrl, self.pub_cmd, self.pub_diag, self.subs, self.pending = {}, {}, {}, [], {}
         for aid in agent_ids:
             spec = scenario.agent(aid)
@@ -88,6 +89,11 @@ class ControllerHost:
                           file=sys.stderr, flush=True)
                 out = None
                 late = True
+                if aid in self.last_torque:        # hold explicitly: the lock-step goes on
+                    c = self.ctrl[aid]
+                    h = self.f.header(t)
+                    self.pub_cmd[aid].publish(self.f.Command(header=h, agent_id=aid, step=step,
+                                                             torque=self.last_torque[aid]))
             if out is None and not late:
                 continue
             del self.pending[aid]
@@ -96,6 +102,7 @@ class ControllerHost:
 
     def publish(self, aid: str, out) -> None:
         f, c = self.f, self.ctrl[aid]
+        self.last_torque[aid] = out.torque.tolist()
         h = f.header(out.t)
         self.pub_cmd[aid].publish(f.Command(header=h, agent_id=aid, step=out.step, torque=out.torque.tolist()))
         self.pub_diag[aid].publish(f.Diag(
