@@ -75,9 +75,8 @@ def test_formation_errors_fall_below_thresholds(small_run):
         t = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in diag])
         pos = np.array([m.position_error for m in diag])
         late = t >= 8.0                                        # after the transient
-        leader = "/leader/" in topic
-        bound = 0.15 if leader else 0.15
-        assert pos[late].max() < bound, (topic, pos[late].max())
+        # 0.15 m for leaders and followers alike (measured max 0.09-0.12 m after 8 s on this machine)
+        assert pos[late].max() < 0.15, (topic, pos[late].max())
         assert pos[late].max() < pos[t < 1.0].max() + 0.05, topic   # it does not grow
         assert all(m.dropped_inputs == 0 for m in diag)
 
