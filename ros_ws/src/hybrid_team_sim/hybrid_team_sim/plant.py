@@ -51,6 +51,7 @@ class PlantSimulator:
         self.sigma = math.sqrt(float(d["variance"]))
         self.steps = [(float(s["start"]), float(s["end"]), float(s["value"])) for s in d["steps"]]
         self.dist_ch = {r: CHANNELS[r][d["channels"]] for r in CHANNELS}
+        self.dist_width = {r: len(range(*self.dist_ch[r].indices(STATE_SIZE[r]))) for r in CHANNELS}
         c = cfg["coupling"]
         self.gain = float(c["gain"])
         self.coup_ch = {r: CHANNELS[r][c["channels"]] for r in CHANNELS}
@@ -82,8 +83,7 @@ class PlantSimulator:
             n = STATE_SIZE[a.role]
             v = np.zeros(n)
             ch = self.dist_ch[a.role]
-            width = len(range(*ch.indices(n)))
-            noise = self.rng[a.agent_id].standard_normal(width)   # drawn every step (split-invariant)
+            noise = self.rng[a.agent_id].standard_normal(self.dist_width[a.role])   # every step (split-invariant)
             v[ch] = self.sigma * noise + load
             c = np.zeros(n)
             if self.gain and self.partners[a.agent_id]:

@@ -28,12 +28,17 @@ def load_yaml(path: str | Path) -> dict:
         text = path.read_text()
     except OSError as exc:
         raise ValueError(f"{path}: cannot read ({exc.strerror})") from None
+    return parse_yaml(text, path)
+
+
+def parse_yaml(text: str, where) -> dict:
+    """YAML text -> mapping; malformed YAML or a non-mapping top level is a ValueError naming `where`."""
     try:
         doc = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise ValueError(f"{path}: malformed YAML: {exc}") from None
+        raise ValueError(f"{where}: malformed YAML: {exc}") from None
     if not isinstance(doc, dict):
-        raise ValueError(f"{path}: expected a YAML mapping at top level")
+        raise ValueError(f"{where}: expected a YAML mapping at top level")
     return doc
 
 

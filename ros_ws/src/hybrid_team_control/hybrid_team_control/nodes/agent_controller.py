@@ -15,7 +15,7 @@ import numpy as np
 
 from ..runtime.controller import AgentController
 from ..runtime.messages import (REFERENCE_QOS, T_COMMAND, T_DIAG, T_REF, T_STATE, Factory, finite_time, vec)
-from ..runtime.scenario import ScenarioError, load_scenario
+from ..runtime.scenario import ScenarioError, node_scenario
 from ..transport import qos
 from ..transport.node import create_node
 
@@ -121,12 +121,10 @@ def main(argv=None) -> int:
     args, _ros = ap.parse_known_args(sys.argv[1:] if argv is None else argv)
     node = create_node("agent_controller", parameters={}, args=sys.argv if argv is None else ["x"] + list(argv))
     try:
-        scen = args.scenario or node.get_parameter("scenario", None)
+        sc = node_scenario(node, args.scenario)
         agents = args.agents or node.get_parameter("agents", None) or node.get_parameter("agent_id", None)
-        if not scen or not agents:
-            print("agent_controller: error: need a scenario and agent_id/agents", file=sys.stderr)
-            return 2
-        sc = load_scenario(scen)
+        if not agents:
+            raise ScenarioError("need agent_id or agents (--agents a,b or -p agent_id:=ID)")
         kind = args.gain_kind or node.get_parameter("gain_kind", None) or sc.gain_kind
         ids = [a.strip() for a in str(agents).split(",") if a.strip()]
         host = ControllerHost(node, sc, ids, kind, pending_timeout=float(sc.cfg["lockstep"]["timeout"]) / 2)

@@ -10,7 +10,7 @@ import sys
 
 from ..runtime.leader_reference import LeaderReference
 from ..runtime.messages import REFERENCE_QOS, T_CLOCK, T_REF, Factory, stamp_seconds
-from ..runtime.scenario import ScenarioError, load_scenario
+from ..runtime.scenario import ScenarioError, node_scenario
 from ..transport import qos
 from ..transport.node import create_node
 
@@ -21,11 +21,7 @@ def main(argv=None) -> int:
     args, _ = ap.parse_known_args(sys.argv[1:] if argv is None else argv)
     node = create_node("leader_reference", args=sys.argv if argv is None else ["x"] + list(argv))
     try:
-        scen = args.scenario or node.get_parameter("scenario", None)
-        if not scen:
-            print("leader_reference: error: need a scenario", file=sys.stderr)
-            return 2
-        sc = load_scenario(scen, check_gain_files=False)
+        sc = node_scenario(node, args.scenario, check_gain_files=False)
         ref = LeaderReference(sc.plan(), sc.control_period, int(sc.cfg["rates"]["reference_lookahead"]), sc.n_steps)
     except (ScenarioError, ValueError) as exc:
         print(f"leader_reference: error: {exc}", file=sys.stderr)

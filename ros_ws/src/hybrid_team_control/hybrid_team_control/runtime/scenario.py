@@ -15,7 +15,7 @@ import yaml
 
 from ..design.pipeline import load_artifact
 from ..design.reference import FormationPlan
-from ..models.params import load_biped, load_tractor_trailer
+from ..models.params import load_biped, load_tractor_trailer, parse_yaml
 from ..models.validation import positive_scalar, require_keys
 
 FORMAT_VERSION = 1
@@ -301,6 +301,14 @@ def check_gains(sc: Scenario) -> None:
         seen[p] = True
 
 
+def node_scenario(node, cli_value=None, check_gain_files: bool = True) -> Scenario:
+    """The scenario of a node shell: `--scenario FILE` or the ROS parameter `scenario`."""
+    path = cli_value or node.get_parameter("scenario", None)
+    if not path:
+        raise ScenarioError("need a scenario (--scenario FILE or -p scenario:=FILE)")
+    return load_scenario(path, check_gain_files)
+
+
 def load_scenario(path, check_gain_files: bool = True, text: str | None = None) -> Scenario:
     """Read and validate a scenario file (or `text` as if read from `path`)."""
     path = Path(path)
@@ -309,11 +317,9 @@ def load_scenario(path, check_gain_files: bool = True, text: str | None = None) 
             raise ScenarioError(f"{path}: scenario file not found")
         text = path.read_text()
     try:
-        cfg = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ScenarioError(f"{path}: malformed YAML: {exc}") from None
-    if not isinstance(cfg, dict):
-        raise ScenarioError(f"{path}: expected a mapping at the top level")
+        cfg = parse_yaml(text, path)
+    except ValueError as exc:
+        raise ScenarioError(str(exc)) from None
     sc = _build(path.resolve(), text, cfg)
     if check_gain_files:
         check_gains(sc)

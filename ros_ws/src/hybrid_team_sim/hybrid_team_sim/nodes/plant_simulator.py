@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 from hybrid_team_control.runtime.messages import T_CLOCK, T_COMMAND, T_INJECTED, T_STATE, Factory, vec
-from hybrid_team_control.runtime.scenario import ScenarioError, load_scenario
+from hybrid_team_control.runtime.scenario import ScenarioError, node_scenario
 from hybrid_team_control.transport import qos
 from hybrid_team_control.transport.node import create_node
 
@@ -32,6 +32,7 @@ class SimulatorHost:
         self.clock_pub = node.create_publisher(T_CLOCK, "/clock", qos.CLOCK_PUBLISHER)
         self.pub_state, self.pub_inj, self.subs = {}, {}, []
         self.cmd = {}                  # agent -> (step, torque) of the current step
+        self.torque_size = {a.agent_id: TORQUE_SIZE[a.role] for a in sim.agents}
         self.misses = {a.agent_id: 0 for a in sim.agents}
         self.dropped = {a.agent_id: 0 for a in sim.agents}
         self.k = 0
@@ -59,10 +60,9 @@ class SimulatorHost:
                 and all(p.matched_count() >= self.expected_readers for p in self.pub_state.values()))
 
     def on_command(self, aid: str, msg) -> None:
-        role = self.sim.sc.agent(aid).role
         try:
             U = vec(msg.torque)
-            if msg.agent_id != aid or U.shape != (TORQUE_SIZE[role],) or not np.all(np.isfinite(U)):
+            if msg.agent_id != aid or U.shape != (self.torque_size[aid],) or not np.all(np.isfinite(U)):
                 raise ValueError
         except (ValueError, TypeError):
             self.dropped[aid] += 1
@@ -159,11 +159,7 @@ def main(argv=None) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.__setitem__("flag", True))
     try:
-        scen = args.scenario or node.get_parameter("scenario", None)
-        if not scen:
-            print("plant_simulator: error: need a scenario", file=sys.stderr)
-            return 2
-        sc = load_scenario(scen, check_gain_files=False)
+        sc = node_scenario(node, args.scenario, check_gain_files=False)
         agents = args.agents or node.get_parameter("agents", None)
         ids = [a.strip() for a in str(agents).split(",")] if agents else None
         sim = PlantSimulator(sc, ids)
