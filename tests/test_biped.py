@@ -92,6 +92,25 @@ def test_task_jacobian_matches_ankle_kinematics(nominal):
         assert np.all(Jb[:4, [1, 3, 5, 7]] == 0) and np.all(Jb[4:, [0, 2, 4, 6]] == 0)
 
 
+def test_compiled_kinematics_match_pinocchio(true_plant):
+    """biped_kernels (the run-time path) against Pinocchio's frame kinematics, at random postures
+    well away from the standing one: J_b, ankle points, foot yaw, classical ankle accelerations."""
+    m = true_plant
+    rng = np.random.default_rng(7)
+    P = biped_module.PAPER_OF_PIN
+    for _ in range(20):
+        q = m.params.standing_posture + 0.4 * rng.standard_normal(12)
+        qd, qdd = rng.standard_normal(12), rng.standard_normal(12)
+        Jb, ank, yaw = m.task_kinematics(q)
+        J_pin = m._kinematics(q[P])
+        rot = [m.data.oMf[f].rotation for f in m.ankle_frames]
+        assert np.abs(Jb - J_pin).max() < 1e-13
+        assert np.abs(ank - m._ankles()).max() < 1e-13
+        assert np.abs(yaw - [math.atan2(R[1, 0], R[0, 0]) for R in rot]).max() < 1e-13
+        acc = m.ankle_acceleration(q, qd, qdd)
+        assert np.abs(acc - m._bias_accel(q[P], qd[P], qdd[P])).max() < 1e-12
+
+
 def test_task_jacobian_well_conditioned_over_operating_region(nominal):
     """Assumption II.B.1: J_b square and well conditioned over the operating region."""
     conds = [np.linalg.cond(nominal.task_jacobian(q)) for q in random_q(nominal, 2000)]
@@ -227,7 +246,9 @@ def test_singular_posture_is_reported(nominal):
     q = np.zeros(12)          # neutral posture of Fig. 2: straight knees, J_b singular
     assert np.linalg.cond(nominal.task_jacobian(q)) > 1e12
     with pytest.raises(np.linalg.LinAlgError, match="II.B.1"):
-        biped_module._solve(np.zeros((8, 8)), np.ones(8))
+        nominal.joint_velocity(q, np.ones(12))
+    with pytest.raises(np.linalg.LinAlgError, match="II.B.1"):
+        nominal.inverse_dynamics(np.zeros(12), np.ones(12), q)
 
 
 # ----------------------------------------------------------------------------- bad input

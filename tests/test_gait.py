@@ -71,6 +71,29 @@ def test_vhd_derivative_matches_finite_differences_along_the_motion(model):
     assert X[12] > 0.2
 
 
+def test_compiled_control_step_equals_the_composed_error_system_step(model):
+    """FollowerErrorSystem.control_step (design/follower_kernels.py, the run-time path) equals
+    error_state -> feedback_state -> u = K fb -> torque along a walked trajectory."""
+    es = FollowerErrorSystem(model, gait=Gait(model))
+    K = np.random.default_rng(3).standard_normal((12, 36))
+    X = np.r_[es.q_star, consistent_reference(0.0)[:3], np.zeros(12)]
+    worst = 0.0
+    for k in range(60):
+        t = 0.013 * k
+        X_r = consistent_reference(t)
+        e, fb, u, U = es.control_step(X, X_r, t, K)
+        e_ref = es.error_state(X, X_r)
+        fb_ref = es.feedback_state(e_ref, t)
+        u_ref = K @ fb_ref
+        U_ref = es.torque(e_ref, u_ref, t)
+        assert np.array_equal(e, e_ref)
+        worst = max(worst, np.abs(fb - fb_ref).max(), np.abs(u - u_ref).max() / np.abs(u_ref).max(),
+                    np.abs(U - U_ref).max() / np.abs(U_ref).max())
+        Vhd = es.desired_hybrid_velocity(e_ref, t)[0]
+        X = rk4(model.dynamics, X, es.torque(e_ref, -20.0 * (X[15:27] - Vhd), t), 0.013 / 4, 4)
+    assert worst < 1e-9, worst      # the composed path rebuilds q from e: rounding only
+
+
 def test_body_follows_the_command_and_plan_is_continuous(model):
     gait = Gait(model)
     rng = np.random.default_rng(3)

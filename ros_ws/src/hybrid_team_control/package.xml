@@ -18,7 +18,7 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <!-- pip-only on Jazzy: pin (Pinocchio wheels), cvxpy, cyclonedds; see docker/Dockerfile -->
+  <!-- pip-only on Jazzy: pin (Pinocchio wheels), numba, cvxpy, cyclonedds; see docker/Dockerfile -->
 
   <test_depend>python3-pytest</test_depend>
 

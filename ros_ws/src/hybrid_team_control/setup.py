@@ -18,7 +18,7 @@ setup(
         ("share/" + package_name + "/launch", glob("launch/*.py")),
         ("share/" + package_name + "/scenarios", glob("scenarios/*.yaml")),
     ],
-    install_requires=["setuptools", "numpy", "scipy", "PyYAML", "pin"],
+    install_requires=["setuptools", "numpy", "scipy", "PyYAML", "pin", "numba"],
     zip_safe=False,
     maintainer="maintainers",
     maintainer_email="maintainers@users.noreply.hybridteam.example",

@@ -32,6 +32,7 @@ import numpy as np
 from ..models.biped import S5, Biped
 from ..models.tractor_trailer import TractorTrailer
 from ..models.validation import as_vector
+from . import follower_kernels as fk
 
 N_REF = 9
 N_E0 = 15
@@ -238,16 +239,30 @@ class FollowerErrorSystem:
     def error_state(self, Xj, X_r) -> np.ndarray:
         """e_j of (44); q~ = S5 (q - q*) is measured from the standing posture q* (N15), XR~ in the
         reference body frame (N19)."""
-        Xj = as_vector("X_j", Xj, 27)
-        X_r = as_vector("X_rj", X_r, N_REF)
-        XR_err = Xj[12:15] - X_r[:3]
-        XR_err[2] = wrap_angle(XR_err[2])
-        return np.concatenate([X_r, S5 @ (Xj[:12] - self.q_star), self.transform(X_r) @ XR_err, Xj[15:27]])
+        e = np.empty(N_EJ)
+        fk.error_state(as_vector("X_j", Xj, 27), as_vector("X_rj", X_r, N_REF), S5, self.q_star, e)
+        return e
+
+    def control_step(self, X, X_r, t: float, K: np.ndarray):
+        """(e, feedback state, u, U) of one control step with the gait and one PDC gain K
+        (FollowerGains.single): the compiled path of error_state -> feedback_state -> K ->
+        torque (design/follower_kernels.py), then RNEA.  X, X_r must be checked already."""
+        e, fb, u, qdot, qdd = np.empty(N_EJ), np.empty(N_EJ), np.empty(12), np.empty(12), np.empty(12)
+        fk.control(float(t), X, X_r, self.gait.constants, S5, K, e, fb, u, qdot, qdd)
+        U = self.model.joint_torque(X[:12], qdot, qdd)
+        if not math.isfinite(U @ U):
+            raise FloatingPointError("non-finite computed torque (posture outside the operating region?)")
+        return e, fb, u, U
 
     def plant_state(self, e) -> np.ndarray:
         e = as_vector("e_j", e, N_EJ)
         XR = e[:3] + self.transform(e[:9]).T @ e[21:24]
         return np.concatenate([self.S5_inv @ e[9:21] + self.q_star, XR, e[24:36]])
+
+    def _joint_state(self, e):
+        """(q, phi_R, V_h) of the plant state behind e, without the full plant_state: the heading
+        row of T_R is the identity, so phi_R = phi_d + phi~."""
+        return self.S5_inv @ e[9:21] + self.q_star, float(e[2] + e[23]), e[24:36]
 
     # ---------------------------------------------------------------- desired hybrid velocity
     def desired_hybrid_velocity(self, e, t=None):
@@ -256,8 +271,7 @@ class FollowerErrorSystem:
         With a gait (self.gait) and the time t: the gait's stepping V_hd(t, q, phi_R, X_r) (N22)."""
         e = as_vector("e_j", e, N_EJ)
         m = self.model
-        X = self.plant_state(e)
-        q, phi, Vh = X[:12], X[14], X[15:27]
+        q, phi, Vh = self._joint_state(e)
         X_r = e[:9]
         if self.gait is not None and t is not None:
             key = (id(self.gait), float(t), e.tobytes())
@@ -306,8 +320,7 @@ class FollowerErrorSystem:
         e = as_vector("e_j", e, N_EJ)
         u = as_vector("u_j", u, 12)
         m = self.model
-        X = self.plant_state(e)
-        q, Vh = X[:12], X[15:27]
+        q, _, Vh = self._joint_state(e)
         _, Vhd_dot = self.desired_hybrid_velocity(e, t)
         # ID_R is linear in the acceleration: tau_inv + tau_fb = ID_R(dV_hd + u)
         return m.inverse_dynamics(Vhd_dot + u, Vh, q)

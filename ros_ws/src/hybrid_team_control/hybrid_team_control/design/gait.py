@@ -59,32 +59,13 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ..models.biped import S5, Biped, _solve
+from ..models.biped import S5, Biped
 from ..models.validation import as_vector
+from . import gait_kernels as gk
 
 # qdot_red that keeps qtilde_red constant (same as error_system.RED_FROM_TASK; no import cycle)
 _RED_FROM_TASK = -np.linalg.solve(S5[8:, 8:], S5[8:, :8])
 _RED_P = np.linalg.inv(S5[8:, 8:])
-
-
-def _smoothstep(x: float):
-    """Quintic smoothstep on [0, 1] (clamped) and its derivative."""
-    if x <= 0.0:
-        return 0.0, 0.0
-    if x >= 1.0:
-        return 1.0, 0.0
-    return x ** 3 * (10.0 - 15.0 * x + 6.0 * x * x), 30.0 * x * x * (1.0 - x) ** 2
-
-
-def _window(p: float, ramp: float):
-    """Smooth window 0 -> 1 -> 0 on [0, 1] (ramps of width `ramp`) and its derivative in p."""
-    a, da = _smoothstep(p / ramp)
-    b, db = _smoothstep((1.0 - p) / ramp)
-    return a * b, (da * b - a * db) / ramp
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 @dataclass(frozen=True)
@@ -131,7 +112,8 @@ class GaitParams:
 
 
 class Gait:
-    """Periodic stepping gait of the biped follower (see the module docstring)."""
+    """Periodic stepping gait of the biped follower (see the module docstring); the computation is
+    compiled (design/gait_kernels.py)."""
 
     def __init__(self, model: Biped | None = None, params: GaitParams | None = None, **overrides):
         self.model = model if model is not None else Biped()
@@ -140,10 +122,15 @@ class Gait:
         elif overrides:
             params = GaitParams(**{**params.as_dict(), **overrides})
         self.params = params
-        self.q_star = self.model.params.standing_posture.copy()
-        self.r0 = self.model.ankle_positions(self.q_star).copy()        # (2, 3) nominal ankles
-        self.psi0 = np.array([self._foot_yaw(leg) for leg in (0, 1)])   # after that FK
+        m = self.model
+        self.q_star = m.params.standing_posture.copy()
+        self.r0 = m.ankle_positions(self.q_star).copy()                 # (2, 3) nominal ankles
+        self.psi0 = m.foot_yaw(self.q_star)                              # nominal foot yaw (2)
         self._perp0 = np.array([[-r[1], r[0]] for r in self.r0])         # z x r0 (xy)
+        gp = np.array([getattr(params, f) for f in gk.GP_FIELDS], dtype=float)
+        # the constants tuple every kernel takes (gait_kernels.hybrid_velocity)
+        self.constants = (gp, m.leg_geometry, float(m.params.stance_switch_width), self.r0, self.psi0,
+                          self._perp0, self.q_star, np.ascontiguousarray(S5[8:]), _RED_FROM_TASK, _RED_P)
 
     # ------------------------------------------------------------------ phase
     def phase(self, t: float, branch=None):
@@ -152,120 +139,34 @@ class Gait:
         Leg 0 = left, 1 = right; None during double support.  `branch` = (k, swinging) pins the
         half cycle k and the sub-phase, so that the derivative is taken within one piece of the
         piecewise plan (p may then leave [0, 1] by the finite-difference step; the profiles clamp)."""
-        p = self.params
-        s = float(t) / p.step_period
-        if branch is None:
-            k = math.floor(s)
-            swinging = s - k >= p.double_support
-        else:
-            k, swinging = branch
-        sigma = s - k
-        if not swinging:
-            return None, 0.0, sigma
-        return int(k % 2), (sigma - p.double_support) / (1.0 - p.double_support), sigma
+        k, swinging = self.branch(t) if branch is None else branch
+        leg, prog = gk.phase(float(t), int(k), bool(swinging), self.constants[0])
+        sigma = float(t) / self.params.step_period - k
+        return (None if leg < 0 else leg), prog, sigma
 
     def branch(self, t: float):
         """(half cycle k, swinging) at t: the piece of the plan that is active."""
-        s = float(t) / self.params.step_period
-        k = math.floor(s)
-        return k, s - k >= self.params.double_support
+        k, swinging = gk.branch(float(t), self.constants[0])
+        return int(k), bool(swinging)
 
     # ------------------------------------------------------------------ plan
-    def _foot_yaw(self, leg: int) -> float:
-        R = self.model.data.oMf[self.model.ankle_frames[leg]].rotation
-        return math.atan2(R[1, 0], R[0, 0])
-
-    def _steps(self, phi: float, xd_dot):
-        """Body-frame command v_b, w; per leg the sweep velocity u_l and half step Delta_l; Delta_psi."""
-        p = self.params
-        c, s = math.cos(phi), math.sin(phi)
-        vx, vy, w = c * xd_dot[0] + s * xd_dot[1], -s * xd_dot[0] + c * xd_dot[1], float(xd_dot[2])
-        half_stance = 0.5 * (1.0 + p.double_support) * p.step_period
-        half_max = 0.5 * p.max_step_length
-        u, delta = [], []
-        for leg in (0, 1):
-            ux, uy = vx + w * self._perp0[leg, 0], vy + w * self._perp0[leg, 1]
-            dx, dy = half_stance * ux, half_stance * uy
-            n = math.hypot(dx, dy)
-            if n > half_max:
-                dx, dy = dx * half_max / n, dy * half_max / n
-            u.append((ux, uy))
-            delta.append((dx, dy))
-        half_turn = 0.5 * p.max_turn_step
-        dpsi = min(max(half_stance * w, -half_turn), half_turn)
-        return vx, vy, w, u, delta, dpsi
-
-    def swing_plan(self, t: float, phi: float, xd_dot, branch=None) -> dict | None:
+    def swing_plan(self, t: float, phi: float, xd_dot) -> dict | None:
         """Planned body-frame pose of the swing ankle at t: position (3), yaw, their rates, the
         sweep velocity u, the feedback window W and the leg; None during double support."""
-        leg, prog, _ = self.phase(t, branch)
-        if leg is None:
+        plan = np.empty(gk.PLAN_SIZE)
+        leg = gk.swing_plan(float(t), float(phi), as_vector("xd_dot", xd_dot, 3), self.constants, plan)
+        if leg < 0:
             return None
-        return self._swing(leg, prog, self._steps(float(phi), xd_dot))
-
-    def _swing(self, leg: int, prog: float, steps) -> dict:
-        p = self.params
-        _, _, w, u, delta, dpsi = steps
-        (ux, uy), (dx, dy) = u[leg], delta[leg]
-        T_sw = (1.0 - p.double_support) * p.step_period
-        tau = prog * T_sw
-        a = p.lift_fraction
-        S, dS = _smoothstep((prog - a) / (1.0 - 2.0 * a))
-        dS_dt = dS / ((1.0 - 2.0 * a) * T_sw)
-        sx, sy = 2.0 * dx + ux * T_sw, 2.0 * dy + uy * T_sw
-        Z, dZ = self._lift(prog)
-        r0 = self.r0[leg]
-        pos = (r0[0] - dx - ux * tau + sx * S, r0[1] - dy - uy * tau + sy * S, r0[2] + p.swing_height * Z)
-        vel = (-ux + sx * dS_dt, -uy + sy * dS_dt, p.swing_height * dZ / T_sw)
-        span_psi = 2.0 * dpsi + w * T_sw
-        yaw = self.psi0[leg] - dpsi - w * tau + span_psi * S
-        yaw_rate = -w + span_psi * dS_dt
-        W, _ = _window(prog, p.feedback_ramp)
-        return {"leg": leg, "progress": prog, "position": np.array(pos), "velocity": np.array(vel),
-                "sweep": np.array(u[leg]), "yaw": yaw, "yaw_rate": yaw_rate, "window": W}
-
-    @staticmethod
-    def _lift(prog: float):
-        """Plateau lift profile Z(p) in [0, 1]: rise on [0, 0.3], hold, fall on [0.7, 1]; dZ/dp."""
-        up, dup = _smoothstep(prog / 0.3)
-        down, ddown = _smoothstep((1.0 - prog) / 0.3)
-        return up * down, (dup * down - up * ddown) / 0.3
+        return {"leg": leg, "progress": self.phase(t)[1], "position": plan[0:3].copy(),
+                "velocity": plan[3:6].copy(), "sweep": plan[6:8].copy(), "yaw": float(plan[8]),
+                "yaw_rate": float(plan[9]), "window": float(plan[10])}
 
     def hybrid_velocity(self, t: float, q: np.ndarray, phi: float, xd_dot: np.ndarray, branch=None) -> np.ndarray:
         """V_hd(t, q, phi_R, xdot_d) (12): the gait's desired hybrid velocity."""
-        m, p = self.model, self.params
-        Jb = m._kinematics(m.to_pin(q))                   # also places the frames (data.oMf)
-        ank = m._ankles()
-        G = m._G(phi, ank)
-        steps = self._steps(phi, xd_dot)
-        vx, vy, w = steps[:3]
-        swing, prog, _ = self.phase(t, branch)
-        V = np.empty(8)
-        for leg in (0, 1):
-            rx, ry, rz = ank[3 * leg], ank[3 * leg + 1], ank[3 * leg + 2]
-            # rigid stance sweep at the actual ankle: the foot stays put in the world (16)
-            sweep_x, sweep_y = -(vx - w * ry), -(vy + w * rx)
-            if leg == swing:
-                plan = self._swing(leg, prog, steps)
-                k = p.swing_gain * plan["window"]
-                pos, vel, u = plan["position"], plan["velocity"], plan["sweep"]
-                # feed-forward: the plan's swing motion relative to its nominal sweep -u, on top of
-                # the actual rigid sweep (as for a stance foot): V_hd is continuous at lift-off and
-                # touchdown; the feedback takes up the difference between r and r0
-                V[4 * leg:4 * leg + 4] = (
-                    sweep_x + vel[0] + u[0] + k * (pos[0] - rx),
-                    sweep_y + vel[1] + u[1] + k * (pos[1] - ry),
-                    vel[2] + p.height_gain * (pos[2] - rz),
-                    plan["yaw_rate"] + k * _wrap(plan["yaw"] - self._foot_yaw(leg)))
-            else:
-                V[4 * leg:4 * leg + 4] = (sweep_x, sweep_y, p.height_gain * (self.r0[leg, 2] - rz), -w)
-        # through the null space of G: G V_leg,d = xdot_d exactly (16)
-        V_leg = V + G.T @ _solve(G @ G.T, xd_dot - G @ V)
-        qt_dot = _solve(Jb, V_leg)
-        q_red = S5[8:] @ (q - self.q_star)
+        k, swinging = self.branch(t) if branch is None else branch
         out = np.empty(12)
-        out[:8] = V_leg
-        out[8:] = _RED_FROM_TASK @ qt_dot - p.redundant_gain * (_RED_P @ q_red)
+        gk.hybrid_velocity(float(t), as_vector("q", q, 12), float(phi), as_vector("xd_dot", xd_dot, 3),
+                           int(k), bool(swinging), self.constants, out)
         return out
 
     def desired_hybrid_velocity(self, t: float, q, phi_R: float, V_h, X_r):
@@ -273,18 +174,7 @@ class Gait:
 
         dV_hd/dt is the derivative along the current motion: qdot = J_E V_h, phidot_R from G V_leg,
         xddot_d = X_r[6:9] (the reference state's consistent acceleration, N14/N16)."""
-        q = as_vector("q", q, 12)
-        V_h = as_vector("V_h", V_h, 12)
-        X_r = as_vector("X_r", X_r, 9)
-        phi = float(phi_R)
-        t = float(t)
-        m = self.model
-        qdot = m.joint_velocity(q, V_h)
-        phidot = float((m.locomotion_map(phi, q) @ V_h[:8])[2])
-        xd, xdd = X_r[3:6], X_r[6:9]
-        br = self.branch(t)
-        Vhd = self.hybrid_velocity(t, q, phi, xd, br)
-        h = self.params.fd_step
-        Vp = self.hybrid_velocity(t + h, q + h * qdot, phi + h * phidot, xd + h * xdd, br)
-        Vm = self.hybrid_velocity(t - h, q - h * qdot, phi - h * phidot, xd - h * xdd, br)
-        return Vhd, (Vp - Vm) / (2.0 * h)
+        Vhd, dVhd = np.empty(12), np.empty(12)
+        gk.desired_hybrid_velocity(float(t), as_vector("q", q, 12), float(phi_R), as_vector("V_h", V_h, 12),
+                                   as_vector("X_r", X_r, 9), self.constants, Vhd, dVhd)
+        return Vhd, dVhd

@@ -222,6 +222,13 @@ def trailer_planar_from_leader(r0, hitch_length: float) -> np.ndarray:
     d = positive_scalar("hitch_length", hitch_length)
     r = np.asarray(r0, dtype=np.float64)
     scalar = r.ndim == 1
+    if scalar and r.shape == (N_R,) and math.isfinite(r @ r):      # one sample: the control loop
+        x1, y1, f1, f0, v, w0, w1, a, _ = r.tolist()
+        c, s, ddl = math.cos(f0 - f1), math.sin(f0 - f1), w0 - w1
+        ex, ey = math.cos(f1), math.sin(f1)
+        at, an = a * c - v * s * ddl, v * c * w1          # along e1 and along n1 = (-ey, ex)
+        return np.array([x1, y1, f1, v * c * ex, v * c * ey, w1, at * ex - an * ey, at * ey + an * ex,
+                         (a * s + v * c * ddl) / d])
     r = np.atleast_2d(r)
     if r.shape[1] != N_R or not np.all(np.isfinite(r)):
         raise ValueError(f"r0: expected finite leader-layout rows of length {N_R}, got shape {np.shape(r0)}")

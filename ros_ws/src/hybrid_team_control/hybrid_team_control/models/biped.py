@@ -30,8 +30,8 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 import pinocchio as pin
-from scipy.linalg.lapack import dgesv
 
+from . import biped_kernels as kern
 from .params import BipedParams, fingerprint, load_biped
 from .validation import as_vector
 
@@ -47,7 +47,7 @@ _LEGS = ("left", "right")
 PIN_OF_PAPER = np.array([(k % 2) * 6 + k // 2 for k in range(N_Q)])
 PAPER_OF_PIN = np.argsort(PIN_OF_PAPER)
 TASK_COLS = (np.array([0, 2, 4, 6]), np.array([1, 3, 5, 7]))   # paper task columns of each leg
-_PIN_RED = PIN_OF_PAPER[8:]   # pin indices of the redundant joints q9..q12
+
 _PIN_TASK = PIN_OF_PAPER[:8]  # pin indices of the task joints q1..q8
 _ROWS = [0, 1, 2, 5]   # vx, vy, vz, wz of a 6D LOCAL_WORLD_ALIGNED frame velocity
 # flat-index maps: J_b[4 leg + r, TASK_COLS[leg][c]] = J_frame[_ROWS[r], 6 leg + c]
@@ -70,13 +70,6 @@ def _finite_or_raise(result: np.ndarray, named) -> np.ndarray:
         as_vector(name, value, value.shape[0])
     raise FloatingPointError("non-finite result from finite inputs (posture outside the operating region?)")
 
-
-def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """LAPACK dgesv without numpy.linalg's per-call overhead (~1 us for 8x8)."""
-    _, _, x, info = dgesv(A, b)
-    if info != 0:
-        raise np.linalg.LinAlgError("J_b is singular: posture outside the operating region (Assumption II.B.1)")
-    return x
 
 # S_5 of (39) as used here (design/NOTES.md): qtilde = S5 q
 S5 = np.zeros((N_Q, N_Q))
@@ -105,6 +98,7 @@ class Biped:
         self.model_hash = fingerprint(self.params)
         self._lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         self._zeros = np.zeros(N_Q)
+        self.leg_geometry = kern.leg_geometry(self.params.lengths)
 
     # ------------------------------------------------------------------ model construction
     def _build(self) -> pin.Model:
@@ -232,8 +226,11 @@ class Biped:
         return self.to_paper(pin.aba(self.model, self.data, qp, vp, tp - self.friction * vp))
 
     # ------------------------------------------------------------------ task kinematics (15)-(18)
+    # The run-time quantities come from the compiled kernels (biped_kernels.py, checked against
+    # Pinocchio in tests/test_biped.py); `_kinematics` places Pinocchio's frames for the design-time
+    # derivatives (jacobian_f, g).
     def _kinematics(self, qp: np.ndarray) -> np.ndarray:
-        """Frame Jacobians of both ankles at qp (pin order), returns J_b in paper task order."""
+        """Frame Jacobians of both ankles at qp (pin order) by Pinocchio, returns J_b in paper task order."""
         model, data = self.model, self.data
         pin.computeJointJacobians(model, data, qp)
         pin.updateFramePlacements(model, data)
@@ -246,15 +243,24 @@ class Biped:
         oMf = self.data.oMf
         return np.concatenate([oMf[self.ankle_frames[0]].translation, oMf[self.ankle_frames[1]].translation])
 
+    def task_kinematics(self, q):
+        """(J_b (8x8), ankles [r_L; r_R] (6), foot yaw (2)) at q, by the compiled kernel."""
+        q = _shaped("q", q)
+        Jb, ank, yaw = np.empty((8, 8)), np.empty(6), np.empty(2)
+        kern.task_kinematics(q, self.leg_geometry, Jb, ank, yaw, np.empty((2, 4, 3)), np.empty((2, 4, 3)))
+        return Jb, ank, yaw
+
     def task_jacobian(self, q) -> np.ndarray:
         """J_b(S_1 q) of (15), 8x8: V_leg = J_b S_1 qdot."""
-        return self._kinematics(self.to_pin(as_vector("q", q, N_Q)))
+        return self.task_kinematics(q)[0]
 
     def ankle_positions(self, q) -> np.ndarray:
         """Ankle points in the body frame, rows = (left, right)."""
-        qp = self.to_pin(as_vector("q", q, N_Q))
-        pin.framesForwardKinematics(self.model, self.data, qp)
-        return self._ankles().reshape(2, 3)
+        return self.task_kinematics(q)[1].reshape(2, 3)
+
+    def foot_yaw(self, q) -> np.ndarray:
+        """Yaw of each ankle frame in the body frame (left, right)."""
+        return self.task_kinematics(q)[2]
 
     def sole_rotations(self, q) -> np.ndarray:
         qp = self.to_pin(as_vector("q", q, N_Q))
@@ -270,8 +276,11 @@ class Biped:
     def joint_velocity(self, q, Vh) -> np.ndarray:
         """qdot = J_E(q) V_h (17)."""
         Jb = self.task_jacobian(q)
-        Vh = as_vector("V_h", Vh, N_Q)
-        return np.concatenate([_solve(Jb, Vh[:8]), Vh[8:]])
+        Vh = _shaped("V_h", Vh)
+        out = np.empty(N_Q)
+        kern.solve_task(Jb, Vh, out)
+        out[8:] = Vh[8:]
+        return out
 
     def hybrid_velocity(self, q, qdot) -> np.ndarray:
         """V_h = J_E^{-1} qdot = [J_b S_1 qdot; qdot_red]."""
@@ -279,41 +288,41 @@ class Biped:
         return np.concatenate([self.task_jacobian(q) @ qdot[:8], qdot[8:]])
 
     def _bias_accel(self, qp, vp, ap) -> np.ndarray:
-        """Classical ankle accelerations [a_L (3), dw_Lz, a_R (3), dw_Rz] at (q, qdot, qddot), pin order."""
+        """Classical ankle accelerations [a_L (3), dw_Lz, a_R (3), dw_Rz] by Pinocchio (pin order)."""
         model, data = self.model, self.data
         pin.forwardKinematics(model, data, qp, vp, ap)
         aL = pin.getFrameClassicalAcceleration(model, data, self.ankle_frames[0], self._lwa).vector
         aR = pin.getFrameClassicalAcceleration(model, data, self.ankle_frames[1], self._lwa).vector
         return np.concatenate([aL[:3], aL[5:], aR[:3], aR[5:]])
 
+    def ankle_acceleration(self, q, qdot, qddot) -> np.ndarray:
+        """[a_L (3), dw_Lz, a_R (3), dw_Rz] = J_b qddot_t + dJ_b/dt qdot_t (compiled kernel)."""
+        q, qdot, qddot = _shaped("q", q), _shaped("qdot", qdot), _shaped("qddot", qddot)
+        O, A, ank, yaw = np.empty((2, 4, 3)), np.empty((2, 4, 3)), np.empty(6), np.empty(2)
+        kern.task_kinematics(q, self.leg_geometry, np.empty((8, 8)), ank, yaw, O, A)
+        out = np.empty(8)
+        kern.ankle_acceleration(O, A, ank, qdot, qddot, out)
+        return out
+
     def jacobian_dot_times(self, q, qdot) -> np.ndarray:
         """dJ_b/dt S_1 qdot (the velocity-product part of dV_leg/dt)."""
-        qp = self.to_pin(as_vector("q", q, N_Q))
-        vp = self.to_pin(as_vector("qdot", qdot, N_Q))
-        return self._bias_accel(qp, vp, self._zeros)
+        return self.ankle_acceleration(q, qdot, self._zeros)
 
     # ------------------------------------------------------------------ locomotion map (16), (51)
     def stance_weights(self, ankles: np.ndarray):
         """(w_L, w_R) and dw_L/d(z_R - z_L): lower ankle = stance, smooth switch of width eps.
 
         `ankles` = [p_L (3), p_R (3)] in the body frame."""
-        eps = self.params.stance_switch_width
-        wl = 0.5 * (1.0 + math.tanh(0.5 * (ankles[5] - ankles[2]) / eps))
-        return wl, 1.0 - wl, wl * (1.0 - wl) / eps
+        return kern.stance_weights(_shaped("ankles", ankles, 6), self.params.stance_switch_width)
 
     def locomotion_map(self, phi: float, q) -> np.ndarray:
         """G(S_2 X_R, q) of (16)/(20), 3x8: dX_R = G V_leg."""
-        pin.framesForwardKinematics(self.model, self.data, self.to_pin(as_vector("q", q, N_Q)))
-        return self._G(float(phi), self._ankles())
+        return self._G(float(phi), self.task_kinematics(q)[1])
 
     def _G(self, phi: float, ankles: np.ndarray) -> np.ndarray:
-        c, s = math.cos(phi), math.sin(phi)
-        wl, wr, _ = self.stance_weights(ankles)
-        xl, yl, _, xr, yr, _ = ankles.tolist()
-        return np.array([
-            [-wl * c, wl * s, 0.0, wl * (-c * yl - s * xl), -wr * c, wr * s, 0.0, wr * (-c * yr - s * xr)],
-            [-wl * s, -wl * c, 0.0, wl * (-s * yl + c * xl), -wr * s, -wr * c, 0.0, wr * (-s * yr + c * xr)],
-            [0.0, 0.0, 0.0, -wl, 0.0, 0.0, 0.0, -wr]])
+        G = np.empty((3, 8))
+        kern.locomotion_map(float(phi), _shaped("ankles", ankles, 6), self.params.stance_switch_width, G)
+        return G
 
     def locomotion_right_inverse(self, phi: float, q) -> np.ndarray:
         """G^dagger = G^T (G G^T)^{-1} (51): G G^dagger = I_3."""
@@ -330,34 +339,21 @@ class Biped:
         return self._flow(as_vector("X_j", X, N_STATE), None)
 
     def _flow(self, x: np.ndarray, U) -> np.ndarray:
-        qp = x[PAPER_OF_PIN]
-        Vh = x[15:27]
-        Jb = self._kinematics(qp)
-        ankles = self._ankles()
+        q, Vh = x[0:12], x[15:27]
         out = np.empty(N_STATE)
-        out[0:8] = _solve(Jb, Vh[:8])
-        out[8:12] = Vh[8:]
-        vp = out[PAPER_OF_PIN]
+        O, A, ank = np.empty((2, 4, 3)), np.empty((2, 4, 3)), np.empty(6)
+        qdot = out[0:12]
+        kern.flow_kinematics(q, Vh, self.leg_geometry, self.params.stance_switch_width, float(x[14]),
+                             qdot, out[12:15], O, A, ank)
+        vp = qdot[PAPER_OF_PIN]
         if U is None:
             tau = -self.friction * vp if self.friction else self._zeros
         else:
             tau = U[PAPER_OF_PIN] - self.friction * vp if self.friction else U[PAPER_OF_PIN]
-        ap = pin.aba(self.model, self.data, qp, vp, tau)
-        out[12:15] = self._body_velocity(x[14], ankles, Vh)
-        out[15:23] = self._bias_accel(qp, vp, ap)      # = J_b qddot_t + dJ_b qdot_t
-        out[23:27] = ap[_PIN_RED]
+        qdd = pin.aba(self.model, self.data, q[PAPER_OF_PIN], vp, tau)[PIN_OF_PAPER]
+        kern.ankle_acceleration(O, A, ank, qdot, qdd, out[15:23])     # = J_b qddot_t + dJ_b qdot_t
+        out[23:27] = qdd[8:]
         return out
-
-    def _body_velocity(self, phi: float, ankles: np.ndarray, Vh: np.ndarray) -> np.ndarray:
-        """G(phi, q) V_leg of (16) without forming G."""
-        c, s = math.cos(phi), math.sin(phi)
-        wl, wr, _ = self.stance_weights(ankles)
-        xl, yl, _, xr, yr, _ = ankles.tolist()
-        vxl, vyl, _, wzl, vxr, vyr, _, wzr = Vh[:8].tolist()
-        bx_l, by_l = -vxl - wzl * yl, -vyl + wzl * xl
-        bx_r, by_r = -vxr - wzr * yr, -vyr + wzr * xr
-        bx, by = wl * bx_l + wr * bx_r, wl * by_l + wr * by_r
-        return np.array([c * bx - s * by, s * bx + c * by, -(wl * wzl + wr * wzr)])
 
     def g(self, X) -> np.ndarray:
         """g_j(X_j) of (26), 27x12: [0; 0; J_E^{-1} M_R^{-1}]."""
@@ -381,29 +377,18 @@ class Biped:
     def inverse_dynamics(self, Vh_dot_d, Vh, q) -> np.ndarray:
         """ID_R of (22): M (dJ_E V_h + J_E dV_hd) + H(q, J_E V_h), evaluated by RNEA."""
         a_d, Vh, q = _shaped("Vdot_hd", Vh_dot_d), _shaped("V_h", Vh), _shaped("q", q)
-        model, data = self.model, self.data
-        qp = q[PAPER_OF_PIN]
-        pin.computeJointJacobians(model, data, qp)
-        JL = pin.getFrameJacobian(model, data, self.ankle_frames[0], self._lwa)   # sets oMf[frame]
-        JR = pin.getFrameJacobian(model, data, self.ankle_frames[1], self._lwa)
-        Jb = np.zeros((8, 8))                       # J_b with columns in leg-grouped (pin) order
-        Jb[0:3, 0:4] = JL[0:3, 0:4]
-        Jb[3, 0:4] = JL[5, 0:4]
-        Jb[4:7, 4:8] = JR[0:3, 6:10]
-        Jb[7, 4:8] = JR[5, 6:10]
-        vp = np.empty(N_Q)
-        x = _solve(Jb, Vh[:8])                      # qdot = J_E V_h (17)
-        vp[0:4], vp[6:10] = x[:4], x[4:]
-        vp[4:6], vp[10:12] = Vh[8:12:2], Vh[9:12:2]
-        bias = self._bias_accel(qp, vp, self._zeros)   # dJ_b qdot_t
-        ap = np.empty(N_Q)
-        x = _solve(Jb, a_d[:8] - bias)              # dJ_E V_h + J_E dV_hd (18)
-        ap[0:4], ap[6:10] = x[:4], x[4:]
-        ap[4:6], ap[10:12] = a_d[8:12:2], a_d[9:12:2]
-        tau = pin.rnea(model, data, qp, vp, ap)
+        qdot, qdd = np.empty(N_Q), np.empty(N_Q)
+        kern.computed_torque_kinematics(q, Vh, a_d, self.leg_geometry, qdot, qdd)   # (17), (18)
+        return _finite_or_raise(self.joint_torque(q, qdot, qdd), (("Vdot_hd", a_d), ("V_h", Vh), ("q", q)))
+
+    def joint_torque(self, q, qdot, qddot) -> np.ndarray:
+        """tau = M_R qddot + H_R(q, qdot) (14) by RNEA, this parameter set's friction included;
+        arguments already checked (the control loop's path)."""
+        vp = qdot[PAPER_OF_PIN]
+        tau = pin.rnea(self.model, self.data, q[PAPER_OF_PIN], vp, qddot[PAPER_OF_PIN])
         if self.friction:
             tau += self.friction * vp
-        return _finite_or_raise(tau[PIN_OF_PAPER], (("Vdot_hd", a_d), ("V_h", Vh), ("q", q)))
+        return tau[PIN_OF_PAPER]
 
     # ------------------------------------------------------------------ analytic Jacobian of f_j
     def jacobian_f(self, X) -> np.ndarray:

@@ -195,11 +195,14 @@ class AgentController:
             self.X_r = self.ref_model.step(self.X_r, self.r_last, t - self.t_last)
         self.t_last, self.r_last = t, r
         self.last_step = max(step, self.last_step if self.last_step is not None else step)
-        e = self.es.error_state(X, self.X_r)
-        if self.role == "follower":        # gait (N22): feedback on V_h - V_hd, V_hd(t) from the gait
+        if self.role == "follower" and self.gains.single:      # compiled path, one PDC gain (N18)
+            e, _, u, U = self.es.control_step(X, self.X_r, t, self.gains.K0)
+        elif self.role == "follower":      # gait (N22): feedback on V_h - V_hd, V_hd(t) from the gait
+            e = self.es.error_state(X, self.X_r)
             u = self.gains(self.es.feedback_state(e, t))
             U = self.es.torque(e, u, t)
         else:
+            e = self.es.error_state(X, self.X_r)
             u = self.gains(e)
             U = self.es.torque(e, u)
         self.refs.prune_before(t)

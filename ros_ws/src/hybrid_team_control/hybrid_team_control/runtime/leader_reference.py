@@ -21,12 +21,21 @@ class LeaderReference:
         self.n_steps = int(n_steps)
         self.next_step = 0                     # first step not yet published
         self.agent_ids = plan.agent_ids()
+        self._block = None                     # (first step, r01 rows, offsets rows) of one block
+
+    BLOCK = 256            # steps evaluated together (the plan is vectorised in t)
 
     def sample(self, k: int) -> tuple:
         """(t_k, r_{0,1}(t_k), {agent id: offset}) of step k."""
-        t = k * self.dt
-        return t, np.asarray(self.plan.leader_input(1, t), float), {
-            a: np.asarray(v, float) for a, v in self.plan.offsets(t).items()}
+        k = int(k)
+        b0 = k - k % self.BLOCK
+        if self._block is None or self._block[0] != b0:
+            tt = np.arange(b0, b0 + self.BLOCK) * self.dt
+            self._block = (b0, np.asarray(self.plan.leader_input(1, tt), float),
+                           {a: np.asarray(v, float) for a, v in self.plan.offsets(tt).items()})
+        _, r01, offsets = self._block
+        i = k - b0
+        return k * self.dt, r01[i].copy(), {a: v[i].copy() for a, v in offsets.items()}
 
     def due(self, t_clock: float | None) -> list:
         """Steps to publish now: up to (clock step + lookahead), at most the run's last step."""
