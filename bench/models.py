@@ -77,7 +77,7 @@ def main(argv=None) -> int:
         print(f"{name:58s} {us:9.2f} {verdict:>8s}")
     rnea = results["  kernel: pinocchio.rnea (joint space)"]
     print(f"\nratio ID_R (22) / bare RNEA: {results['biped ID_R (22)'] / rnea:.1f}x "
-          "(the hybrid task/joint map: two frame Jacobians, two 8x8 solves, ankle bias accelerations)")
+          "(the hybrid task/joint map (17)-(18) in one compiled kernel, models/biped_kernels.py, plus the RNEA call)")
     print(f"ratio f_j / bare ABA: {results['biped f_j (26)'] / results['  kernel: pinocchio.aba (joint space)']:.1f}x")
     return 0
 
