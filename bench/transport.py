@@ -1,7 +1,11 @@
 """Transport round trip: AgentState (27 floats) out, AgentCommand (12 floats) back, between two OS
 processes over our node wrapper (the state -> command leg of the lock-step loop).
 
-    .venv/bin/python bench/transport.py [--rounds 2000] [--backend dds] [--domain N]
+    .venv/bin/python bench/transport.py [--rounds 2000] [--backend dds] [--domain N] [--codec-only]
+
+First the codec section: us per message to encode and decode AgentState, AgentCommand and
+ControllerDiagnostics with cyclonedds's IdlStruct serialize/deserialize and with the generated
+codec of transport/cdr.py that the DDS backend uses (same bytes, checked), and their ratio.
 
 The echo process is this script with --echo. Both use ROS 2 default QoS (reliable, keep-last 10)
 and ROS_LOCALHOST_ONLY=1 unless ROS_LOCALHOST_ONLY / ROS_AUTOMATIC_DISCOVERY_RANGE are set.
@@ -16,10 +20,47 @@ import statistics
 import subprocess
 import sys
 import time
+import timeit
 
 from hybrid_team_control.transport import STATE, create_node
 
 STATE_T, COMMAND_T = "hybrid_team_msgs/msg/AgentState", "hybrid_team_msgs/msg/AgentCommand"
+
+
+DIAG_T = "hybrid_team_msgs/msg/ControllerDiagnostics"
+CODEC_SAMPLES = {                      # the sizes of a follower's messages
+    STATE_T: dict(agent_id="team1/follower1", team=1, index=1, role=1, step=1234,
+                  state=[0.1 * i for i in range(27)]),
+    COMMAND_T: dict(agent_id="team1/follower1", step=1234, torque=[0.1 * i for i in range(12)]),
+    DIAG_T: dict(agent_id="team1/follower1", step=1234, tracking_error=[0.1 * i for i in range(27)],
+                 position_error=0.05, reference_state=[0.2 * i for i in range(27)],
+                 error_state=[0.3 * i for i in range(27)], feedback=[0.4 * i for i in range(12)],
+                 compute_time_us=321.0, dropped_inputs=1, lost_inputs=2, missed_deadlines=3),
+}
+
+
+def codec_section(number: int = 5000, repeat: int = 5) -> None:
+    """cyclonedds IdlStruct serialize/deserialize vs the generated codec, us per message (best of
+    `repeat` runs of `number` calls)."""
+    from hybrid_team_control.transport import cdr, idl
+
+    def us(fn):
+        return min(timeit.repeat(fn, number=number, repeat=repeat)) / number * 1e6
+
+    print(f"codec, us per message (best of {repeat} x {number}):")
+    print(f"  {'message':<22}{'bytes':>6}  {'encode: cyclonedds':>18} {'cdr.py':>7} {'ratio':>6}"
+          f"  {'decode: cyclonedds':>18} {'cdr.py':>7} {'ratio':>6}")
+    for type_name, values in CODEC_SAMPLES.items():
+        I, c = idl.message_type(type_name), cdr.codec(type_name)
+        values = dict(values, header={"stamp": {"sec": 12, "nanosec": 345678901}, "frame_id": "world"})
+        ref, light = idl.from_dict(type_name, values), idl.from_dict(type_name, values, cdr.message_class)
+        data = ref.serialize()
+        assert c.encode(light) == data and c.encode(c.decode(data)) == data       # same bytes
+        ser, enc = us(ref.serialize), us(lambda: c.encode(light))
+        des, dec = us(lambda: I.deserialize(data)), us(lambda: c.decode(data))
+        print(f"  {type_name.split('/')[-1]:<22}{len(data):>6}  {ser:>18.2f} {enc:>7.2f} {ser / enc:>5.1f}x"
+              f"  {des:>18.2f} {dec:>7.2f} {des / dec:>5.1f}x")
+    print(f"  (load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)")
 
 
 def echo(backend: str) -> None:
@@ -46,10 +87,15 @@ def main() -> int:
     ap.add_argument("--warmup", type=int, default=200)
     ap.add_argument("--backend", default="auto")
     ap.add_argument("--domain", type=int, default=None, help="ROS_DOMAIN_ID (default: random 150..229)")
+    ap.add_argument("--codec-only", action="store_true", help="only the codec section")
+    ap.add_argument("--codec-number", type=int, default=5000, help="calls per codec timing run")
     ap.add_argument("--echo", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.echo:
         echo(a.backend)
+        return 0
+    codec_section(a.codec_number)
+    if a.codec_only:
         return 0
 
     env = dict(os.environ)

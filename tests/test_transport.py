@@ -149,7 +149,7 @@ elif mode == "late_sub":               # a latched reader joining after the publ
     a = node.create_subscription(F, "/formation/reference", latched.append, qos.LATCHED)
     node.wait_for(lambda: latched, 10)
     node.spin_once(0.3)
-    print(json.dumps({"latched": [m.r01 for m in latched], "matched": a.matched_count(),
+    print(json.dumps({"latched": [list(m.r01) for m in latched], "matched": a.matched_count(),
                       "offsets": [o.agent_id for m in latched for o in m.offsets]}), flush=True)
 """
 

@@ -2,7 +2,8 @@
 puts them on the wire: struct `pkg::msg::dds_::Name_`, @final, keyless, plain CDR (XCDR1).
 
 Also `to_dict` / `from_dict`, which work on the message objects of both backends (these IDL
-dataclasses, or rosidl-generated rclpy classes).
+dataclasses, the light classes of cdr.py that DdsNode.message_type returns, or rosidl-generated
+rclpy classes).
 """
 from __future__ import annotations
 
@@ -137,7 +138,10 @@ def _plain(value, f: msg_defs.Field):
     if f.is_array:
         if f.type in ("uint8", "byte", "char") and isinstance(value, (bytes, bytearray, memoryview)):
             return bytes(value)
-        return [v.item() if hasattr(v, "item") else v for v in value]   # array.array, numpy
+        tolist = getattr(value, "tolist", None)        # numpy arrays (cdr.py), array.array (rosidl)
+        if tolist is not None:
+            return tolist()
+        return [v.item() if hasattr(v, "item") else v for v in value]
     if f.type == "byte" and isinstance(value, (bytes, bytearray)):
         return value[0]
     return value.item() if hasattr(value, "item") else value

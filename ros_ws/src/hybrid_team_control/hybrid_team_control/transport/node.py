@@ -20,7 +20,7 @@ import threading
 import time
 import warnings
 
-from . import idl, msg_defs
+from . import cdr, idl, msg_defs
 from . import qos as qos_mod
 
 ENV_BACKEND = "HYBRID_TEAM_BACKEND"
@@ -274,13 +274,28 @@ def _delete(entity):
 
 
 class DdsPublisher:
+    """`publish(msg, timestamp=None)`: msg is a `DdsNode.message_type()` object (or any object with
+    the fields as attributes, e.g. the IdlStruct of idl.py), encoded by cdr.py and handed to Cyclone
+    as `DataWriter.write` would (same bytes: CDR padded to 4; `timestamp`: source timestamp in ns
+    since the epoch, default now). Bad content raises cdr.CdrError (a ValueError)."""
+
     def __init__(self, node, type_name: str, topic: str, qos):
+        from cyclonedds._clayer import ddspy_write, ddspy_write_ts
+        from cyclonedds.core import DDSException
         from cyclonedds.pub import DataWriter
         self.type_name, self.topic = type_name, topic
-        self.msg_type = idl.message_type(type_name)
+        self.msg_type = idl.message_type(type_name)          # the Topic's type (XTypes info)
+        self.codec = cdr.codec(type_name)
         dds_topic = node._domain.topic(msg_defs.dds_topic_name(topic), self.msg_type)
         self._writer = DataWriter(node._domain.participant, dds_topic, qos_mod.to_dds(qos))
-        self.publish = self._writer.write
+        encode, ref = self.codec.encode, self._writer._ref
+
+        def publish(msg, timestamp: int | None = None) -> None:
+            data = encode(msg, True)
+            ret = ddspy_write(ref, data) if timestamp is None else ddspy_write_ts(ref, data, timestamp)
+            if ret < 0:
+                raise DDSException(ret, f"Occurred while writing a sample on {topic}")
+        self.publish = publish
 
     def matched_count(self) -> int:
         return self._writer.get_publication_matched_status().current_count
@@ -290,12 +305,16 @@ class DdsPublisher:
 
 
 class DdsSubscription:
-    """`raw=True`: the callback gets the sample's serialized CDR bytes (as rclpy's raw=True),
-    without deserializing — what a recorder needs."""
+    """The callback gets each valid sample decoded by cdr.py (a `DdsNode.message_type()` object);
+    a sample that does not decode is dropped and counted in `decode_errors` (`last_decode_error`
+    says why). `raw=True`: the callback gets the sample's serialized CDR bytes (as rclpy's
+    raw=True), without deserializing — what a recorder needs."""
 
     def __init__(self, node, type_name: str, topic: str, callback, qos, raw: bool = False):
+        from cyclonedds._clayer import ddspy_take
         from cyclonedds.core import ReadCondition, SampleState, ViewState, InstanceState
         from cyclonedds.sub import DataReader
+        self._ddspy_take = ddspy_take                # raw samples, as DataReader.take gets them
         self.type_name, self.topic, self.callback = type_name, topic, callback
         self.msg_type = idl.message_type(type_name)
         p = qos_mod.as_profile(qos)
@@ -303,29 +322,39 @@ class DdsSubscription:
         self._reader = DataReader(node._domain.participant, dds_topic, qos_mod.to_dds(p))
         self._cond = ReadCondition(self._reader, SampleState.Any | ViewState.Any | InstanceState.Any)
         self._n = p.depth if p.history == "keep_last" else 256
+        self._mask = int(SampleState.Any | ViewState.Any | InstanceState.Any)
         self.raw = bool(raw)
+        self.codec = cdr.codec(type_name)
+        self.decode_errors, self.last_decode_error = 0, None
 
     def take(self) -> int:
         """Take every sample; run the callback on the valid ones. Returns the number run."""
-        ran = 0
-        if self.raw:
-            from cyclonedds.core import InstanceState, SampleState, ViewState
-            from cyclonedds._clayer import ddspy_take
-            ret = ddspy_take(self._reader._ref, SampleState.Any | ViewState.Any | InstanceState.Any, self._n)
-            if isinstance(ret, int):
-                raise RuntimeError(f"take on {self.topic} failed ({ret})")
-            for data, info in ret:
-                if info.valid_data:
-                    self.callback(bytes(data))
-                    ran += 1
-            return ran
-        for s in self._reader.take(N=self._n):
-            info = getattr(s, "sample_info", None)
-            if info is None or not info.valid_data or not isinstance(s, self.msg_type):
-                continue                                  # InvalidSample: instance state change
-            self.callback(s)
+        ret = self._ddspy_take(self._reader._ref, self._mask, self._n)
+        if isinstance(ret, int):
+            raise RuntimeError(f"take on {self.topic} failed ({ret})")
+        ran, callback, decode = 0, self.callback, (None if self.raw else self.codec.decode)
+        for data, info in ret:
+            if not info.valid_data:                       # instance state change, no data
+                continue
+            if decode is None:
+                callback(bytes(data))
+            else:
+                try:
+                    msg = decode(data)
+                except ValueError as exc:
+                    self._decode_failed(exc)
+                    continue
+                callback(msg)
             ran += 1
         return ran
+
+    def _decode_failed(self, exc) -> None:
+        self.decode_errors += 1
+        self.last_decode_error = str(exc)
+        n = self.decode_errors
+        if n in (1, 10, 100) or n % 1000 == 0:
+            print(f"[dds] {self.topic}: dropped a sample that does not decode ({n} so far): {exc}",
+                  file=sys.stderr, flush=True)
 
     def matched_count(self) -> int:
         return self._reader.get_subscription_matched_status().current_count
@@ -370,7 +399,9 @@ class DdsNode:
         return f"{self.namespace.rstrip('/')}/{self.name}"
 
     def message_type(self, type_name):
-        return idl.message_type(_type_name(type_name))
+        """The light message class (cdr.py) of a type: what subscriptions deliver and publish
+        encodes fastest (`idl.message_type` objects are accepted too)."""
+        return cdr.message_class(_type_name(type_name))
 
     def resolve_topic(self, topic: str) -> str:
         return resolve_topic(topic, self.namespace, self.name)
