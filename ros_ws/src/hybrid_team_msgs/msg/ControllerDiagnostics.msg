@@ -8,6 +8,7 @@ float64[] reference_state   # X_r of (27)/(28), integrated by the controller
 float64[] error_state       # e~ of (43)/(44), the LPV state the PDC law (69) acts on
 float64[] feedback          # u of (69)
 float64 compute_time_us     # wall time of the control step
+float64 compute_cpu_us      # CPU time of the controller thread during the step (without preemption)
 uint32 dropped_inputs       # malformed or stale messages dropped so far
 uint32 lost_inputs          # states that never arrived (gaps in the step sequence) so far
 uint32 missed_deadlines

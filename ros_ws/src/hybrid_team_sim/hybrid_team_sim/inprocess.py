@@ -23,6 +23,7 @@ def run_inprocess(sc: Scenario, n_steps: int | None = None, gain_kind: str | Non
             for a in sc.agents}
     states = {a: [sim.X[a].copy()] for a in ctrl}
     compute_us = {a: [] for a in ctrl}
+    compute_cpu_us = {a: [] for a in ctrl}
     t0 = time.perf_counter()
     for k in range(n):
         t, r01, offs = ref.sample(k)
@@ -32,10 +33,11 @@ def run_inprocess(sc: Scenario, n_steps: int | None = None, gain_kind: str | Non
             if out is not None:
                 sim.set_command(aid, out.torque)
                 compute_us[aid].append(out.compute_time_us)
+                compute_cpu_us[aid].append(out.compute_cpu_us)
         sim.advance(sim.exogenous())
         for aid in ctrl:
             states[aid].append(sim.X[aid].copy())
     wall = time.perf_counter() - t0
     return {"steps": n, "wall_s": wall, "real_time_factor": n * sc.control_period / max(wall, 1e-9),
-            "states": {a: np.array(v) for a, v in states.items()}, "compute_us": compute_us,
+            "states": {a: np.array(v) for a, v in states.items()}, "compute_us": compute_us, "compute_cpu_us": compute_cpu_us,
             "failed": dict(sim.failed)}

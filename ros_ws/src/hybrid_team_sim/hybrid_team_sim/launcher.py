@@ -63,8 +63,26 @@ class Launch:
         self.env = env or node_environment()
         self.log = log
         self.echo_prefixes = echo_prefixes
-        self.summary = None
+        self.summaries = {}            # simulator process -> its SUMMARY
         self.died = []
+
+    @property
+    def summary(self):
+        """The run summary: the single simulator's, or with per-team simulators the slowest one's
+        (lowest real-time factor), misses and drops summed over all, `per_simulator` all of them."""
+        if not self.summaries:
+            return None
+        if len(self.summaries) == 1:
+            return next(iter(self.summaries.values()))
+        worst = dict(min(self.summaries.values(), key=lambda s: s.get("real_time_factor", 0.0)))
+        for key in ("misses", "dropped_commands", "link_drops", "failed"):
+            merged = {}
+            for s in self.summaries.values():
+                merged.update(s.get(key) or {})
+            worst[key] = merged
+        worst["completed"] = all(s.get("completed") for s in self.summaries.values())
+        worst["per_simulator"] = dict(self.summaries)
+        return worst
 
     def _reader(self, p: Proc, stream, is_err: bool):
         for line in iter(stream.readline, ""):
@@ -76,7 +94,7 @@ class Launch:
                 p.ready.set()
             elif line.startswith("SUMMARY "):
                 try:
-                    self.summary = json.loads(line[8:])
+                    self.summaries[p.name] = json.loads(line[8:])
                 except ValueError:
                     pass
             elif any(p.name.startswith(x) for x in self.echo_prefixes) or is_err and "Traceback" in line:

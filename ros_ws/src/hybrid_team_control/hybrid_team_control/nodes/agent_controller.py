@@ -109,7 +109,8 @@ class ControllerHost:
             header=h, agent_id=aid, step=out.step, tracking_error=out.tracking_error.tolist(),
             position_error=out.position_error, reference_state=out.reference_state.tolist(),
             error_state=out.error_state.tolist(), feedback=out.feedback.tolist(),
-            compute_time_us=out.compute_time_us, dropped_inputs=c.dropped, lost_inputs=c.lost,
+            compute_time_us=out.compute_time_us, compute_cpu_us=out.compute_cpu_us,
+            dropped_inputs=c.dropped, lost_inputs=c.lost,
             missed_deadlines=c.stale_steps))
 
 

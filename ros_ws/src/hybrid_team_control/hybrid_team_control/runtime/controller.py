@@ -90,7 +90,8 @@ class ControlOutput:
     reference_state: np.ndarray
     error_state: np.ndarray
     feedback: np.ndarray
-    compute_time_us: float
+    compute_time_us: float    # wall time of the step
+    compute_cpu_us: float     # thread CPU time of the step (what the step costs, preemption excluded)
     stale_reference: bool
 
 
@@ -175,7 +176,7 @@ class AgentController:
     def step(self, step: int, t: float, X, allow_stale: bool = False) -> ControlOutput | None:
         """One control step at the state X(t_k); None if the reference for t_k is missing and
         stale references are not allowed (the caller waits), or the state is bad (dropped)."""
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         X = self.validate_state(X)
         if X is None:
             return None
@@ -211,4 +212,5 @@ class AgentController:
         else:
             track, pos = e[9:36], float(np.hypot(e[21], e[22]))
         return ControlOutput(int(step), float(t), U, track, pos, self.X_r.copy(), e, u,
-                             (time.perf_counter() - t0) * 1e6, stale)
+                             (time.perf_counter() - t0) * 1e6,
+                             (time.thread_time() - c0) * 1e6, stale)

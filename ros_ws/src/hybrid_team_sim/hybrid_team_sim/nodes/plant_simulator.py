@@ -38,6 +38,7 @@ class SimulatorHost:
         self.k = 0
         self.t_published = {}          # agent -> wall time its state of this step was published
         self.rtt_us = []               # state publish -> command arrival, wall [us]
+        self.phase_s = dict.fromkeys(("publish_states", "wait_commands", "publish_injected", "integrate"), 0.0)
         for a in sim.agents:
             aid = a.agent_id
             self.pub_state[aid] = node.create_publisher(T_STATE, f"/{aid}/state", qos.STATE)
@@ -111,7 +112,9 @@ class SimulatorHost:
                 if self.link_rng[a.agent_id].random() < self.drop_p:
                     self.cut.add(a.agent_id)
                     self.link_drops[a.agent_id] += 1
+        t0 = time.perf_counter()
         self.publish_states()
+        t1 = time.perf_counter()
         want = len(sim.agents)
         need_ext = sim.needs_external()
         deadline = time.monotonic() + timeout if wall_deadline is None else wall_deadline
@@ -131,12 +134,19 @@ class SimulatorHost:
             elif by_step:                              # not heard this step: its latest state
                 sim.external[e] = by_step[max(by_step)]
                 self.ext_misses += 1
+        t2 = time.perf_counter()
         exo = sim.exogenous()
         f, t = self.f, sim.t
         for aid, (v, c) in exo.items():
             self.pub_inj[aid].publish(f.Injected(header=f.header(t), agent_id=aid, step=sim.k,
                                                  disturbance=v.tolist(), coupling=c.tolist()))
+        t3 = time.perf_counter()
         sim.advance(exo)
+        ph = self.phase_s
+        ph["publish_states"] += t1 - t0
+        ph["wait_commands"] += t2 - t1
+        ph["publish_injected"] += t3 - t2
+        ph["integrate"] += time.perf_counter() - t3
 
 
 def _wait_start_line(timeout: float) -> bool:
@@ -209,6 +219,7 @@ def main(argv=None) -> int:
                "misses": host.misses, "dropped_commands": host.dropped, "link_drops": host.link_drops,
                "external_state_misses": host.ext_misses, "failed": sim.failed,
                "completed": sim.k >= n, "mode": ls["mode"],
+               "step_phase_us": {k: 1e6 * v / max(sim.k, 1) for k, v in host.phase_s.items()},
                "round_trip_us": {"median": float(np.median(host.rtt_us)) if host.rtt_us else None,
                                  "p99": float(np.percentile(host.rtt_us, 99)) if host.rtt_us else None,
                                  "n": len(host.rtt_us)}}

@@ -43,6 +43,7 @@ class AgentSeries:
     error_state: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))      # e~ (15 / 36)
     feedback: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))         # u (2 / 12)
     compute_time_us: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    compute_cpu_us: np.ndarray = field(default_factory=lambda: np.zeros(0))
     dropped_inputs: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     missed_deadlines: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     # /injected: v (6 / 27) and the coupling term (6 / 27)
