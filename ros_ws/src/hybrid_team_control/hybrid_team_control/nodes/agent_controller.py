@@ -28,6 +28,7 @@ class ControllerHost:
         self.pending_timeout = pending_timeout
         self.failures = 0
         self.last_torque = {}          # agent -> last torque published (held when a step fails)
+        self.diag_queue = []           # diagnostics of the steps done, published after the commands
         self.ctrl, self.pub_cmd, self.pub_diag, self.subs, self.pending = {}, {}, {}, [], {}
         for aid in agent_ids:
             spec = scenario.agent(aid)
@@ -101,17 +102,23 @@ class ControllerHost:
                 self.publish(aid, out)
 
     def publish(self, aid: str, out) -> None:
-        f, c = self.f, self.ctrl[aid]
+        """The command now (the lock-step waits for it); the diagnostics are queued until
+        `flush_diagnostics`, so the other agents of this process get their commands first."""
+        c = self.ctrl[aid]
         self.last_torque[aid] = out.torque.tolist()
-        h = f.header(out.t)
-        self.pub_cmd[aid].publish(f.Command(header=h, agent_id=aid, step=out.step, torque=out.torque.tolist()))
-        self.pub_diag[aid].publish(f.Diag(
-            header=h, agent_id=aid, step=out.step, tracking_error=out.tracking_error.tolist(),
-            position_error=out.position_error, reference_state=out.reference_state.tolist(),
-            error_state=out.error_state.tolist(), feedback=out.feedback.tolist(),
-            compute_time_us=out.compute_time_us, compute_cpu_us=out.compute_cpu_us,
-            dropped_inputs=c.dropped, lost_inputs=c.lost,
-            missed_deadlines=c.stale_steps))
+        self.pub_cmd[aid].publish(self.f.Command(header=self.f.header(out.t), agent_id=aid, step=out.step,
+                                                 torque=self.last_torque[aid]))
+        self.diag_queue.append((aid, out, c.dropped, c.lost, c.stale_steps))
+
+    def flush_diagnostics(self) -> None:
+        f, queue, self.diag_queue = self.f, self.diag_queue, []
+        for aid, out, dropped, lost, stale in queue:
+            self.pub_diag[aid].publish(f.Diag(
+                header=f.header(out.t), agent_id=aid, step=out.step, tracking_error=out.tracking_error.tolist(),
+                position_error=out.position_error, reference_state=out.reference_state.tolist(),
+                error_state=out.error_state.tolist(), feedback=out.feedback.tolist(),
+                compute_time_us=out.compute_time_us, compute_cpu_us=out.compute_cpu_us,
+                dropped_inputs=dropped, lost_inputs=lost, missed_deadlines=stale))
 
 
 def main(argv=None) -> int:
@@ -142,10 +149,13 @@ def main(argv=None) -> int:
             node.spin_once(0.02)
             if host.pending:
                 host.retry(False)
+            if host.diag_queue:
+                host.flush_diagnostics()
             if not ready and host.matched():
                 ready = True
                 print(f"READY agent_controller {','.join(ids)}", flush=True)
     finally:
+        host.flush_diagnostics()
         dropped = {a: c.dropped for a, c in host.ctrl.items()}
         print(f"agent_controller {','.join(ids)}: stopped; dropped inputs {dropped}", flush=True)
         node.destroy()

@@ -117,11 +117,23 @@ class SimulatorHost:
         t1 = time.perf_counter()
         want = len(sim.agents)
         need_ext = sim.needs_external()
+        exo, queue = None, []
+        if not need_ext:   # the exogenous terms need only the states at t_k: published while the controllers work
+            exo, queue = self.injected()
+        t_inj = time.perf_counter() - t1
         deadline = time.monotonic() + timeout if wall_deadline is None else wall_deadline
         def complete():
             return len(self.cmd) + len(self.cut - set(self.cmd)) >= want and all(sim.k in self.ext.get(e, {}) for e in need_ext)
         while not complete() and time.monotonic() < deadline:
-            self.node.spin_once(min(0.05, max(0.0, deadline - time.monotonic())))
+            if queue:                  # commands that are in first, then a few ground-truth messages
+                self.node.spin_once(0.0)
+                for pub, msg in queue[:3]:
+                    pub.publish(msg)
+                del queue[:3]
+            else:
+                self.node.spin_once(min(0.05, max(0.0, deadline - time.monotonic())))
+        for pub, msg in queue:
+            pub.publish(msg)
         for a in sim.agents:
             if a.agent_id in self.cmd:
                 sim.set_command(a.agent_id, self.cmd[a.agent_id])
@@ -135,18 +147,26 @@ class SimulatorHost:
                 sim.external[e] = by_step[max(by_step)]
                 self.ext_misses += 1
         t2 = time.perf_counter()
-        exo = sim.exogenous()
-        f, t = self.f, sim.t
-        for aid, (v, c) in exo.items():
-            self.pub_inj[aid].publish(f.Injected(header=f.header(t), agent_id=aid, step=sim.k,
-                                                 disturbance=v.tolist(), coupling=c.tolist()))
+        if exo is None:                # per-team split: with the other teams' leader states of step k
+            exo, queue = self.injected()
+            for pub, msg in queue:
+                pub.publish(msg)
         t3 = time.perf_counter()
         sim.advance(exo)
         ph = self.phase_s
         ph["publish_states"] += t1 - t0
-        ph["wait_commands"] += t2 - t1
-        ph["publish_injected"] += t3 - t2
+        ph["publish_injected"] += t_inj + t3 - t2
+        ph["wait_commands"] += t2 - t1 - t_inj
         ph["integrate"] += time.perf_counter() - t3
+
+    def injected(self) -> tuple:
+        """The step's exogenous terms (drawn once) and their ground-truth messages to publish."""
+        sim, f = self.sim, self.f
+        exo, t = sim.exogenous(), sim.t
+        msgs = [(self.pub_inj[aid], f.Injected(header=f.header(t), agent_id=aid, step=sim.k,
+                                               disturbance=v.tolist(), coupling=c.tolist()))
+                for aid, (v, c) in exo.items()]
+        return exo, msgs
 
 
 def _wait_start_line(timeout: float) -> bool:
