@@ -136,6 +136,9 @@ def main(argv=None) -> int:
         kind = args.gain_kind or node.get_parameter("gain_kind", None) or sc.gain_kind
         ids = [a.strip() for a in str(agents).split(",") if a.strip()]
         host = ControllerHost(node, sc, ids, kind, pending_timeout=float(sc.cfg["lockstep"]["timeout"]) / 2)
+        if any(c.role == "follower" for c in host.ctrl.values()):
+            from ..design.follower_kernels import warm_up
+            warm_up()       # compiled before READY (a cold numba cache takes seconds), not in step 0
     except (ScenarioError, ValueError) as exc:
         print(f"agent_controller: error: {exc}", file=sys.stderr)
         node.destroy()

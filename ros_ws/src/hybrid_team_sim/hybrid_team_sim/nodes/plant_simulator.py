@@ -195,6 +195,8 @@ def main(argv=None) -> int:
         sim = PlantSimulator(sc, ids)
         readers = args.expected_readers or int(node.get_parameter("expected_readers", 1))
         host = SimulatorHost(node, sim, readers)
+        from hybrid_team_control.design.follower_kernels import warm_up
+        warm_up()           # the biped kernels compiled (or loaded from numba's cache) before READY
     except (ScenarioError, ValueError) as exc:
         print(f"plant_simulator: error: {exc}", file=sys.stderr)
         node.destroy()
