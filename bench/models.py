@@ -1,11 +1,14 @@
-"""Model micro-benchmarks: microseconds per call of f_0, f_j, ID_t, ID_R and biped forward dynamics.
+"""Model micro-benchmarks: microseconds per call of f_0, f_j, ID_t, ID_R, biped forward dynamics and RK4 step.
 
     .venv/bin/python bench/models.py [--calls 10000]
 
 Each figure is the median over blocks of 50 calls (>= 10 000 calls in all) of the public, input-
 checking API, on states cycled from a set of random states in the operating region.  Side by side:
 the bare Pinocchio kernels (RNEA, ABA) on the same states, so the Python overhead of our layer is
-visible.  The machine is noisy (2 cores shared): read ratios rather than absolute values.
+visible; the compiled joint-space dynamics (models/biped_kernels.py) next to pin.aba, and the
+simulator's per-biped RK4 step (hybrid_team_sim.plant: h = 5 ms, torque and exogenous term held)
+as one compiled call next to the Python RK4 loop over the pin.aba flow it replaced.  The machine
+is noisy (2 cores shared): read ratios rather than absolute values.
 """
 from __future__ import annotations
 
@@ -16,9 +19,11 @@ import time
 import numpy as np
 import pinocchio as pin
 
-from hybrid_team_control.models.biped import Biped
+from hybrid_team_control.models import biped_kernels as kern
+from hybrid_team_control.models.biped import PAPER_OF_PIN, PIN_OF_PAPER, Biped
 from hybrid_team_control.models.params import load_biped, load_tractor_trailer
 from hybrid_team_control.models.tractor_trailer import TractorTrailer
+from hybrid_team_control.models.validation import as_vector
 
 TARGETS_US = {"biped ID_R (22)": 10.0, "biped f_j (26)": 30.0}
 
@@ -38,6 +43,34 @@ def per_call_us(fn, args_list, calls: int, block: int = 50) -> float:
     return statistics.median(blocks)
 
 
+def pinocchio_flow(m: Biped, x, U):
+    """Biped.dynamics as it was before the compiled dynamics: input checks, kernel kinematics, pin.aba."""
+    x, U = as_vector("X_j", x, 27), as_vector("U", U, 12)
+    q, Vh = x[0:12], x[15:27]
+    out = np.empty(27)
+    O, A, ank = np.empty((2, 4, 3)), np.empty((2, 4, 3)), np.empty(6)
+    qdot = out[0:12]
+    kern.flow_kinematics(q, Vh, m.leg_geometry, m.params.stance_switch_width, float(x[14]), qdot, out[12:15], O, A, ank)
+    vp = qdot[PAPER_OF_PIN]
+    qdd = pin.aba(m.model, m.data, q[PAPER_OF_PIN], vp, U[PAPER_OF_PIN] - m.friction * vp)[PIN_OF_PAPER]
+    kern.ankle_acceleration(O, A, ank, qdot, qdd, out[15:23])
+    out[23:27] = qdd[8:]
+    return out
+
+
+def python_rk4_step(m: Biped, x, U, w, h):
+    """One RK4 step as PlantSimulator.advance ran it before (flow by pin.aba)."""
+    with np.errstate(over="raise", invalid="raise"):
+        k1 = pinocchio_flow(m, x, U) + w
+        k2 = pinocchio_flow(m, x + 0.5 * h * k1, U) + w
+        k3 = pinocchio_flow(m, x + 0.5 * h * k2, U) + w
+        k4 = pinocchio_flow(m, x + h * k3, U) + w
+        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    if not np.all(np.isfinite(x)):
+        raise FloatingPointError("state became non-finite")
+    return x
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--calls", type=int, default=10_000)
@@ -54,6 +87,9 @@ def main(argv=None) -> int:
     tau12 = [rng.normal(size=12) for _ in range(K)]
     qp = [bp.to_pin(x[:12]) for x in xj]
     vp = [bp.to_pin(bp.joint_velocity(x[:12], x[15:])) for x in xj]
+    w27 = [0.1 * rng.normal(size=27) for _ in range(K)]
+    qdd_out = np.empty(12)
+    h = 0.005
 
     cases = [
         ("leader f_0 (25)", tt.f, [(x,) for x in x0]),
@@ -66,6 +102,17 @@ def main(argv=None) -> int:
          [(q, v, bp.to_pin(a)) for q, v, a in zip(qp, vp, acc12)]),
         ("  kernel: pinocchio.aba (joint space)", lambda q, v, t: pin.aba(bp.model, bp.data, q, v, t),
          [(q, v, bp.to_pin(t)) for q, v, t in zip(qp, vp, tau12)]),
+        ("  kernel: compiled forward dynamics (CRBA+RNEA+Cholesky)",
+         lambda q, v, t: kern.forward_dynamics(q, v, t, bp.leg_dynamics, qdd_out),
+         [(x[:12], bp.to_paper(v), t) for x, v, t in zip(xj, vp, tau12)]),
+        ("biped flow by pin.aba (previous Biped.dynamics), true plant",
+         lambda x, u: pinocchio_flow(bp_true, x, u), [(x, u) for x, u in zip(xj, tau12)]),
+        ("biped RK4 step, Python loop over the pin.aba flow (before)",
+         lambda x, u, w: python_rk4_step(bp_true, x, u, w, h), [(x, u, w) for x, u, w in zip(xj, tau12, w27)]),
+        ("biped RK4 step, fused compiled call (Biped.rk4_step)",
+         lambda x, u, w: bp_true.rk4_step(x, u, w, h, 1), [(x, u, w) for x, u, w in zip(xj, tau12, w27)]),
+        ("biped control period (2 RK4 steps), fused compiled call",
+         lambda x, u, w: bp_true.rk4_step(x, u, w, h, 2), [(x, u, w) for x, u, w in zip(xj, tau12, w27)]),
     ]
     print(f"{'call':58s} {'us/call':>9s} {'target':>8s}")
     results = {}
@@ -79,6 +126,9 @@ def main(argv=None) -> int:
     print(f"\nratio ID_R (22) / bare RNEA: {results['biped ID_R (22)'] / rnea:.1f}x "
           "(the hybrid task/joint map (17)-(18) in one compiled kernel, models/biped_kernels.py, plus the RNEA call)")
     print(f"ratio f_j / bare ABA: {results['biped f_j (26)'] / results['  kernel: pinocchio.aba (joint space)']:.1f}x")
+    print(f"ratio compiled forward dynamics / bare ABA: "
+          f"{results['  kernel: compiled forward dynamics (CRBA+RNEA+Cholesky)'] / results['  kernel: pinocchio.aba (joint space)']:.2f}x")
+    print(f"speed-up of the RK4 step per biped: {results['biped RK4 step, Python loop over the pin.aba flow (before)'] / results['biped RK4 step, fused compiled call (Biped.rk4_step)']:.1f}x")
     return 0
 
 

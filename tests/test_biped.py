@@ -111,6 +111,99 @@ def test_compiled_kinematics_match_pinocchio(true_plant):
         assert np.abs(acc - m._bias_accel(q[P], qd[P], qdd[P])).max() < 1e-12
 
 
+def _rel_err(a, ref):
+    return np.abs(a - ref).max() / max(1.0, np.abs(ref).max())
+
+
+@pytest.mark.parametrize("which", ["nominal", "true_plant"])
+def test_compiled_dynamics_match_pinocchio(which, request):
+    """biped_kernels' per-leg CRBA / RNEA bias / Cholesky forward dynamics (the simulator's path)
+    against pin.crba, pin.nonLinearEffects and pin.aba (paper order), friction as in (14)."""
+    m = request.getfixturevalue(which)
+    kern = biped_module.kern
+    rng = np.random.default_rng(11)
+    P = biped_module.PAPER_OF_PIN
+    M, h, qdd = np.empty((12, 12)), np.empty(12), np.empty(12)
+    for _ in range(25):
+        q = m.params.standing_posture + 0.4 * rng.standard_normal(12)
+        qd, tau = 2.0 * rng.standard_normal(12), 5.0 * rng.standard_normal(12)
+        kern.joint_space_dynamics(q, qd, m.leg_dynamics, M, h)
+        M_pin = pin.crba(m.model, m.data, q[P])
+        M_pin = m.matrix_to_paper(np.triu(M_pin) + np.triu(M_pin, 1).T)
+        assert _rel_err(M, M_pin) < 1e-10 and np.array_equal(M, M.T)
+        assert _rel_err(h, m.to_paper(pin.nonLinearEffects(m.model, m.data, q[P], qd[P]))) < 1e-10
+        kern.forward_dynamics(q, qd, tau - m.friction * qd, m.leg_dynamics, qdd)
+        assert _rel_err(qdd, m.forward_dynamics(q, qd, tau)) < 1e-10
+
+
+def test_dynamics_constants_refuse_an_unsupported_model(nominal):
+    model = pin.Model(nominal.model)
+    model.jointPlacements[3] = pin.SE3(pin.utils.rotate("z", 0.1), model.jointPlacements[3].translation)
+    with pytest.raises(ValueError, match="left_hip_pitch"):
+        biped_module.kern.dynamics_constants(model)
+
+
+def _reference_flow(m, x, U):
+    """Biped._flow as it was before the compiled dynamics: kernel kinematics, pin.aba."""
+    P, Q = biped_module.PAPER_OF_PIN, biped_module.PIN_OF_PAPER
+    kern = biped_module.kern
+    q, Vh = x[0:12], x[15:27]
+    out = np.empty(27)
+    O, A, ank = np.empty((2, 4, 3)), np.empty((2, 4, 3)), np.empty(6)
+    qdot = out[0:12]
+    kern.flow_kinematics(q, Vh, m.leg_geometry, m.params.stance_switch_width, float(x[14]),
+                         qdot, out[12:15], O, A, ank)
+    vp = qdot[P]
+    qdd = pin.aba(m.model, m.data, q[P], vp, U[P] - m.friction * vp)[Q]
+    kern.ankle_acceleration(O, A, ank, qdot, qdd, out[15:23])
+    out[23:27] = qdd[8:]
+    return out
+
+
+def _reference_rk4(m, x, U, w, h, n):
+    """PlantSimulator.advance's RK4 loop over the reference flow."""
+    with np.errstate(over="raise", invalid="raise"):
+        for _ in range(n):
+            k1 = _reference_flow(m, x, U) + w
+            k2 = _reference_flow(m, x + 0.5 * h * k1, U) + w
+            k3 = _reference_flow(m, x + 0.5 * h * k2, U) + w
+            k4 = _reference_flow(m, x + h * k3, U) + w
+            x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return x
+
+
+@pytest.mark.parametrize("which", ["nominal", "true_plant"])
+def test_fused_rk4_step_matches_python_rk4_over_pinocchio(which, request):
+    """Biped.rk4_step (one compiled call per control period) = the RK4 loop over Biped.dynamics
+    with pin.aba that the simulator ran before, to 1e-10; Biped.dynamics itself likewise."""
+    m = request.getfixturevalue(which)
+    rng = np.random.default_rng(5)
+    for i, x in enumerate(random_state(m, 24)):
+        U = m.inverse_dynamics(np.zeros(12), x[15:], x[:12]) + rng.standard_normal(12)
+        w = 0.1 * rng.standard_normal(27)
+        assert _rel_err(m.dynamics(x, U), _reference_flow(m, x, U)) < 1e-10
+        h, n = (0.005, 2) if i % 2 else (0.0025, 4)
+        ref = _reference_rk4(m, x, U, w, h, n)
+        assert _rel_err(m.rk4_step(x, U, w, h, n), ref) < 1e-10
+        assert not np.array_equal(ref, x)
+
+
+def test_fused_rk4_step_reports_failures(nominal):
+    x = random_state(nominal, 1)[0]
+    with pytest.raises(ValueError, match="U: non-finite"):
+        nominal.rk4_step(x, np.full(12, np.nan), np.zeros(27), 0.005, 2)
+    with pytest.raises(ValueError, match="w: non-finite"):
+        nominal.rk4_step(x, np.zeros(12), np.r_[np.zeros(26), np.inf], 0.005, 2)
+    with pytest.raises(ValueError, match="U"):
+        nominal.rk4_step(x, np.zeros(11), np.zeros(27), 0.005, 2)
+    singular = np.r_[np.zeros(15), np.ones(12)]          # straight knees: J_b singular
+    with pytest.raises(np.linalg.LinAlgError, match="II.B.1"):
+        nominal.rk4_step(singular, np.zeros(12), np.zeros(27), 0.005, 2)
+    with pytest.raises((FloatingPointError, np.linalg.LinAlgError)):
+        for _ in range(50):                               # absurd torques: the state diverges
+            x = nominal.rk4_step(x, np.full(12, 1e9), np.zeros(27), 0.005, 2)
+
+
 def test_task_jacobian_well_conditioned_over_operating_region(nominal):
     """Assumption II.B.1: J_b square and well conditioned over the operating region."""
     conds = [np.linalg.cond(nominal.task_jacobian(q)) for q in random_q(nominal, 2000)]

@@ -216,3 +216,24 @@ def test_follower_walks_a_line_and_a_turn_on_the_true_plant(follower_gains):
     ref = out.reference_state
     assert ref[0] - plan.follower_input(1, 1, 0.0)[0] > 3.5 and ref[2] > 0.5
     assert np.hypot(*(X[12:14] - ref[:2])) < 0.08
+
+
+def test_cached_kernels_are_dropped_when_a_kernel_they_inline_changes(tmp_path):
+    """numba checks only a cached function's own file; kernel_cache.drop_stale adds the files of the
+    kernels it calls (gait_kernels -> biped_kernels, follower_kernels -> both)."""
+    import os
+    from hybrid_team_control import kernel_cache
+    mod, dep = tmp_path / "user.py", tmp_path / "dep.py"
+    mod.write_text("x = 1\n")
+    dep.write_text("y = 1\n")
+    cache = tmp_path / "__pycache__"
+    cache.mkdir()
+    entries = [cache / "user.f-10.py311.nbi", cache / "user.f-10.py311.1.nbc", cache / "other.g-3.py311.nbi"]
+    for e in entries:
+        e.write_text("")
+        os.utime(e, (1000.0, 1000.0))
+    os.utime(dep, (500.0, 500.0))
+    assert kernel_cache.drop_stale(str(mod), str(dep)) == 0          # dependency older: kept
+    os.utime(dep, (2000.0, 2000.0))
+    assert kernel_cache.drop_stale(str(mod), str(dep)) == 2          # newer: this module's entries go
+    assert [e.exists() for e in entries] == [False, False, True]

@@ -107,3 +107,30 @@ def test_a_diverging_plant_is_frozen_and_reported_not_crashing(tmp_path):
         sim.advance(sim.exogenous())
     assert "team1/follower1" in sim.failed and "team1/leader" not in sim.failed
     assert np.all(np.isfinite(sim.X["team1/follower1"])) and sim.k == 20
+
+
+def test_biped_fast_path_is_the_rk4_loop_over_the_flow(tmp_path):
+    """advance integrates the bipeds by one compiled call per period (Biped.rk4_step); it must be
+    the RK4 loop over Biped.dynamics with the held torque and exogenous term (leaders unchanged)."""
+    sc = _scenario(tmp_path, disturbance={"variance": 0.1}, coupling={"gain": 0.01, "channels": "all"})
+    sim = PlantSimulator(sc)
+    model = sim.models["follower"]
+    h = sim.h
+    for k in range(10):
+        for aid, U in _torques(sim, k).items():
+            sim.set_command(aid, U)
+        exo = sim.exogenous()
+        before = {aid: x.copy() for aid, x in sim.X.items()}
+        sim.advance(exo)
+        for a in sim.agents:
+            if a.role != "follower":
+                continue
+            x, U, w = before[a.agent_id], sim.U[a.agent_id], exo[a.agent_id][0] + exo[a.agent_id][1]
+            for _ in range(sim.substeps):
+                k1 = model.dynamics(x, U) + w
+                k2 = model.dynamics(x + 0.5 * h * k1, U) + w
+                k3 = model.dynamics(x + 0.5 * h * k2, U) + w
+                k4 = model.dynamics(x + h * k3, U) + w
+                x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            assert np.abs(sim.X[a.agent_id] - x).max() <= 1e-12 * max(1.0, np.abs(x).max())
+    assert not sim.failed

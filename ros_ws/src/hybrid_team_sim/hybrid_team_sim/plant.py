@@ -4,7 +4,9 @@ sum_k f_{j,k,i}(X_j) X_k among agents that communicate (Assumption III.A.3: lead
 followers within a team), f(X) = gain diag(X) (Section VI).
 
 Per control step [t_k, t_k+1): the torque, the disturbance sample and the coupling term (from the
-states at t_k) are held; each plant is integrated with classical RK4 at `integration_step` (N23).
+states at t_k) are held; each plant is integrated with classical RK4 at `integration_step` (N23):
+the bipeds by one compiled call per control period (`Biped.rk4_step`, the same RK4 over the
+same flow), the leaders by the RK4 loop below over `TractorTrailer.dynamics`.
 Random numbers come from one generator per agent seeded by (seed, team, index), so a run split
 over several simulator processes draws exactly what the single simulator draws.
 """
@@ -14,6 +16,7 @@ import math
 
 import numpy as np
 
+from hybrid_team_control.models import biped_kernels
 from hybrid_team_control.models.biped import Biped
 from hybrid_team_control.models.params import load_biped, load_tractor_trailer
 from hybrid_team_control.models.tractor_trailer import TractorTrailer
@@ -58,6 +61,8 @@ class PlantSimulator:
         # coupling partners among all agents of the scenario (some may live in another simulator)
         self.partners = {a.agent_id: [o.agent_id for o in scenario.agents if coupled_with(a, o)] for a in self.agents}
         self.external = {}                    # states of partners simulated elsewhere (per-team split)
+        if any(a.role == "follower" for a in self.agents):
+            biped_kernels.warm_up()           # compile / load the RK4 kernel now, not in the first step
 
     @property
     def t(self) -> float:
@@ -103,20 +108,24 @@ class PlantSimulator:
             aid = a.agent_id
             if aid in self.failed:
                 continue
-            f = self.models[a.role].dynamics
+            model = self.models[a.role]
+            f = model.dynamics
             U = self.U[aid]
             w = exo[aid][0] + exo[aid][1]
             x = self.X[aid]
             try:
-                with np.errstate(over="raise", invalid="raise"):
-                    for _ in range(self.substeps):
-                        k1 = f(x, U) + w
-                        k2 = f(x + 0.5 * h * k1, U) + w
-                        k3 = f(x + 0.5 * h * k2, U) + w
-                        k4 = f(x + h * k3, U) + w
-                        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-                if not np.all(np.isfinite(x)):
-                    raise FloatingPointError("state became non-finite")
+                if a.role == "follower":           # fast path: the whole period in one compiled call,
+                    x = model.rk4_step(x, U, w, h, self.substeps)     # which flags non-finite states
+                else:
+                    with np.errstate(over="raise", invalid="raise"):
+                        for _ in range(self.substeps):
+                            k1 = f(x, U) + w
+                            k2 = f(x + 0.5 * h * k1, U) + w
+                            k3 = f(x + 0.5 * h * k2, U) + w
+                            k4 = f(x + h * k3, U) + w
+                            x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+                    if not np.all(np.isfinite(x)):
+                        raise FloatingPointError("state became non-finite")
             except (ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
                 self.failed[aid] = f"t={self.t:.3f}: {exc}"
                 continue

@@ -12,8 +12,13 @@ import math
 import numpy as np
 from numba import njit
 
+from .. import kernel_cache
+from ..models import biped_kernels
+from . import gait_kernels
 from ..models.biped_kernels import computed_torque_kinematics
 from .gait_kernels import desired_hybrid_velocity, wrap
+
+kernel_cache.drop_stale(__file__, biped_kernels.__file__, gait_kernels.__file__)
 
 
 @njit(cache=True)
@@ -64,6 +69,7 @@ def warm_up() -> None:
     from ..models.biped import Biped
     from .error_system import FollowerErrorSystem
     from .gait import Gait
+    biped_kernels.warm_up()                  # kinematics, dynamics, the simulator's RK4 step
     model = Biped()
     es = FollowerErrorSystem(model, gait=Gait(model))
     X = np.r_[es.q_star, np.zeros(15)]

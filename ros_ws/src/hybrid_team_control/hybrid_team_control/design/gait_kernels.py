@@ -11,7 +11,11 @@ import math
 import numpy as np
 from numba import njit
 
+from .. import kernel_cache
+from ..models import biped_kernels
 from ..models.biped_kernels import flow_kinematics, locomotion_map, solve_task, stance_weights, task_kinematics
+
+kernel_cache.drop_stale(__file__, biped_kernels.__file__)
 
 # layout of the packed gait parameters gp
 GP_FIELDS = ("step_period", "swing_height", "max_step_length", "max_turn_step", "double_support",

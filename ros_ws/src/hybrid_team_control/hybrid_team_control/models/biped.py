@@ -20,7 +20,10 @@ enters through (16): the stance ankle does not slip, so with stance weights w_L 
 
 with r_l the ankle position in the body frame: exact rigid-body kinematics of a body standing on
 a fixed foot.  G(phi_R, q) (3x8) is that linear map and G^dagger = G^T (G G^T)^{-1} (51).
-Dynamics come from Pinocchio (CRBA, RNEA O(n), ABA); see design/NOTES.md for the choices.
+Dynamics come from Pinocchio (CRBA, RNEA O(n), ABA); see design/NOTES.md for the choices.  The
+run-time flow f_j + g_j U (`dynamics`, `f`) and the simulator's RK4 step (`rk4_step`) use the
+compiled per-leg RNEA/CRBA/Cholesky of biped_kernels.py, whose constants are read from this
+Pinocchio model; `forward_dynamics` (pin.aba) is the reference they are tested against.
 """
 from __future__ import annotations
 
@@ -94,11 +97,12 @@ class Biped:
         self.data = self.model.createData()
         self.ankle_frames = [self.model.getFrameId(f"{leg}_ankle") for leg in _LEGS]
         self.sole_frames = [self.model.getFrameId(f"{leg}_sole") for leg in _LEGS]
-        self.friction = self.params.joint_viscous_friction
+        self.friction = float(self.params.joint_viscous_friction)
         self.model_hash = fingerprint(self.params)
         self._lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         self._zeros = np.zeros(N_Q)
         self.leg_geometry = kern.leg_geometry(self.params.lengths)
+        self.leg_dynamics = kern.dynamics_constants(self.model)     # compiled (14), from the Pinocchio model
 
     # ------------------------------------------------------------------ model construction
     def _build(self) -> pin.Model:
@@ -339,20 +343,11 @@ class Biped:
         return self._flow(as_vector("X_j", X, N_STATE), None)
 
     def _flow(self, x: np.ndarray, U) -> np.ndarray:
-        q, Vh = x[0:12], x[15:27]
+        """f_j + g_j U at checked x, U (None = zero torque): one compiled call (kinematics (16)-(18),
+        qddot = M^{-1}(U - friction qdot - H) by the per-leg CRBA/RNEA, ankle accelerations)."""
         out = np.empty(N_STATE)
-        O, A, ank = np.empty((2, 4, 3)), np.empty((2, 4, 3)), np.empty(6)
-        qdot = out[0:12]
-        kern.flow_kinematics(q, Vh, self.leg_geometry, self.params.stance_switch_width, float(x[14]),
-                             qdot, out[12:15], O, A, ank)
-        vp = qdot[PAPER_OF_PIN]
-        if U is None:
-            tau = -self.friction * vp if self.friction else self._zeros
-        else:
-            tau = U[PAPER_OF_PIN] - self.friction * vp if self.friction else U[PAPER_OF_PIN]
-        qdd = pin.aba(self.model, self.data, q[PAPER_OF_PIN], vp, tau)[PIN_OF_PAPER]
-        kern.ankle_acceleration(O, A, ank, qdot, qdd, out[15:23])     # = J_b qddot_t + dJ_b qdot_t
-        out[23:27] = qdd[8:]
+        kern.agent_flow(x, self._zeros if U is None else U, self.friction, self.leg_geometry,
+                        self.params.stance_switch_width, self.leg_dynamics, out)
         return out
 
     def g(self, X) -> np.ndarray:
@@ -373,6 +368,21 @@ class Biped:
         if v is not None:
             xd += as_vector("v", v, N_STATE)
         return xd
+
+    def rk4_step(self, X, U, w, h: float, substeps: int) -> np.ndarray:
+        """The plant simulator's integration of (26) over one control period: `substeps` classical
+        RK4 steps of size h of dX_j/dt = f_j + g_j U + w with torque U and exogenous term w (27)
+        held, in one compiled call; the same as RK4 over `dynamics`.  A non-finite input or state
+        raises ValueError / FloatingPointError, J_b singular LinAlgError (PlantSimulator.advance
+        marks the agent failed)."""
+        X, U, w = _shaped("X_j", X, N_STATE), _shaped("U", U, N_U), _shaped("w", w, N_STATE)
+        out = np.empty(N_STATE)
+        if kern.rk4_step(X, U, w, float(h), int(substeps), self.friction, self.leg_geometry,
+                         self.params.stance_switch_width, self.leg_dynamics, out):
+            return out
+        for name, value in (("X_j", X), ("U", U), ("w", w)):
+            as_vector(name, value, value.shape[0])
+        raise FloatingPointError("state became non-finite")
 
     def inverse_dynamics(self, Vh_dot_d, Vh, q) -> np.ndarray:
         """ID_R of (22): M (dJ_E V_h + J_E dV_hd) + H(q, J_E V_h), evaluated by RNEA."""
