@@ -535,6 +535,19 @@ def _all_finite(x):
 
 
 @njit(cache=True)
+def _rk4_stage(x, k_prev, c, xs, U, w, friction, geom, eps, dyn, k, work):
+    """k = flow(x + c k_prev) + w (c = 0: at x itself); False if the stage state is non-finite."""
+    for i in range(27):
+        xs[i] = x[i] + c * k_prev[i] if c != 0.0 else x[i]
+    if not _all_finite(xs):
+        return False
+    _agent_flow(xs, U, friction, geom, eps, dyn, k, work)
+    for i in range(27):
+        k[i] += w[i]
+    return True
+
+
+@njit(cache=True)
 def rk4_step(X, U, w, h, n, friction, geom, eps, dyn, out):
     """n classical RK4 steps of size h of dX_j/dt = f_j + g_j U + w (26), torque U and exogenous
     term w held (zero-order hold, hybrid_team_sim.plant), from X into out.  Returns False (out
@@ -547,29 +560,12 @@ def rk4_step(X, U, w, h, n, friction, geom, eps, dyn, out):
     hh = 0.5 * h
     h6 = h / 6.0
     for _ in range(n):
-        if not _all_finite(x):
+        if not (_rk4_stage(x, x, 0.0, xs, U, w, friction, geom, eps, dyn, k1, work)
+                and _rk4_stage(x, k1, hh, xs, U, w, friction, geom, eps, dyn, k2, work)
+                and _rk4_stage(x, k2, hh, xs, U, w, friction, geom, eps, dyn, k3, work)
+                and _rk4_stage(x, k3, h, xs, U, w, friction, geom, eps, dyn, k4, work)):
             return False
-        _agent_flow(x, U, friction, geom, eps, dyn, k1, work)
         for i in range(27):
-            k1[i] += w[i]
-            xs[i] = x[i] + hh * k1[i]
-        if not _all_finite(xs):
-            return False
-        _agent_flow(xs, U, friction, geom, eps, dyn, k2, work)
-        for i in range(27):
-            k2[i] += w[i]
-            xs[i] = x[i] + hh * k2[i]
-        if not _all_finite(xs):
-            return False
-        _agent_flow(xs, U, friction, geom, eps, dyn, k3, work)
-        for i in range(27):
-            k3[i] += w[i]
-            xs[i] = x[i] + h * k3[i]
-        if not _all_finite(xs):
-            return False
-        _agent_flow(xs, U, friction, geom, eps, dyn, k4, work)
-        for i in range(27):
-            k4[i] += w[i]
             x[i] = x[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
     if not _all_finite(x):
         return False

@@ -1006,28 +1006,25 @@ _classes: dict = {}
 _codecs: dict = {}
 
 
+def _generated_once(store: dict, type_name: str, build):
+    t = msg_defs.normalize(type_name)
+    value = store.get(t)
+    if value is None:
+        with _lock:
+            value = store.get(t)
+            if value is None:
+                value = store[t] = build(t)
+    return value
+
+
 def message_class(type_name: str):
     """The light message class of 'pkg/msg/Name' (or 'pkg/Name'), generated once."""
-    t = msg_defs.normalize(type_name)
-    cls = _classes.get(t)
-    if cls is None:
-        with _lock:
-            cls = _classes.get(t)
-            if cls is None:
-                cls = _classes[t] = _build_class(t)
-    return cls
+    return _generated_once(_classes, type_name, _build_class)
 
 
 def codec(type_name: str) -> Codec:
     """The Codec of 'pkg/msg/Name' (or 'pkg/Name'), generated once."""
-    t = msg_defs.normalize(type_name)
-    c = _codecs.get(t)
-    if c is None:
-        with _lock:
-            c = _codecs.get(t)
-            if c is None:
-                c = _codecs[t] = Codec(t)
-    return c
+    return _generated_once(_codecs, type_name, Codec)
 
 
 def encode(msg, type_name: str | None = None, pad: bool = False) -> bytes:
