@@ -19,7 +19,7 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def scenario(teams: int, duration: float) -> dict:
+def scenario(teams: int, duration: float, agents_per_process: int = 21, simulators: str = "per_team") -> dict:
     followers = [{"offset": {"frame": "leader", "keyframes": [[0, [-0.8 - 0.6 * (j // 2), 0.6 if j % 2 else -0.6]]]}}
                  for j in range(20)]
     return {
@@ -29,7 +29,7 @@ def scenario(teams: int, duration: float) -> dict:
         "gains": {"dir": str(ROOT / "design/gains"), "kind": "hinf"},
         "disturbance": {"variance": 0.01, "channels": "velocity", "steps": []},
         "coupling": {"gain": 0.01, "channels": "velocity"},
-        "processes": {"agents_per_process": 21, "simulators": "per_team"},
+        "processes": {"agents_per_process": agents_per_process, "simulators": simulators},
         "formation": {
             "leader_path": {"type": "sine", "length": 20.0, "amplitude": 0.5, "wavelength": 10.0,
                             "speed": 0.15, "ramp_time": 2.0},
@@ -67,6 +67,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--teams", type=int, nargs="+", default=[1, 5, 10])
     ap.add_argument("--duration", type=float, default=2.0, help="simulated seconds per size [2]")
+    ap.add_argument("--agents-per-process", type=int, default=21, help="controllers per process [21: one per team]")
+    ap.add_argument("--simulators", choices=("single", "per_team"), default="per_team")
     a = ap.parse_args(argv)
     from hybrid_team_control.runtime.scenario import load_scenario
     from hybrid_team_sim.launcher import Launch, node_environment
@@ -74,7 +76,7 @@ def main(argv=None) -> int:
     for teams in a.teams:
         d = Path(tempfile.mkdtemp(prefix="bench-scale-"))
         f = d / "s.yaml"
-        f.write_text(yaml.safe_dump(scenario(teams, a.duration), sort_keys=False))
+        f.write_text(yaml.safe_dump(scenario(teams, a.duration, a.agents_per_process, a.simulators), sort_keys=False))
         sc = load_scenario(f)
         L = Launch(sc, str(f), None, env=node_environment(True, random.randint(100, 200)), log=lambda m: None)
         cpu0, t0 = children_usage(), time.perf_counter()
@@ -88,8 +90,11 @@ def main(argv=None) -> int:
         s = res["summary"] or {}
         rows.append((len(sc.agents), len(L.procs), s.get("real_time_factor", float("nan")), s.get("wall_s", float("nan")),
                      wall, cpu, mem.get("rss_mib", float("nan")), sum((s.get("misses") or {}).values())))
-        print(f"{len(sc.agents):4d} agents: RTF {rows[-1][2]:.3f}", flush=True)
-    print("\nagents  processes  RTF(lock-step, 50 Hz)  sim wall [s]  launch wall [s]  CPU [s]  peak RSS [MiB]  misses")
+        ph = s.get("step_phase_us") or {}
+        print(f"{len(sc.agents):4d} agents: RTF {rows[-1][2]:.3f}; (slowest) simulator step, mean us: "
+              + ", ".join(f"{k.replace('_', ' ')} {v:.0f}" for k, v in ph.items()), flush=True)
+    print(f"\n{a.agents_per_process} controllers per process, simulators {a.simulators}")
+    print("agents  processes  RTF(lock-step, 50 Hz)  sim wall [s]  launch wall [s]  CPU [s]  peak RSS [MiB]  misses")
     for r in rows:
         print(f"{r[0]:6d}  {r[1]:9d}  {r[2]:21.3f}  {r[3]:12.1f}  {r[4]:15.1f}  {r[5]:7.1f}  {r[6]:14.0f}  {r[7]:6d}")
     if len(rows) > 1:

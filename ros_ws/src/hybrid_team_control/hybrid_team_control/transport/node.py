@@ -12,6 +12,7 @@ the `parameters` dict, which overrides the default given to `get_parameter`.
 """
 from __future__ import annotations
 
+import ctypes as ct
 import math
 import os
 import re
@@ -392,6 +393,7 @@ class DdsNode:
         self._domain = _Domain.acquire(self.domain_id)
         self._waitset = WaitSet(self._domain.participant)
         self._pubs, self._subs, self._timers = [], [], []
+        self._take_by_attach, self._triggered = {}, (ct.c_void_p * 1)()
         self._destroyed = False
 
     @property
@@ -414,6 +416,10 @@ class DdsNode:
     def create_subscription(self, type_name, topic: str, callback, qos=qos_mod.STATE, raw: bool = False) -> DdsSubscription:
         sub = DdsSubscription(self, _type_name(type_name), self.resolve_topic(topic), callback, qos, raw)
         self._waitset.attach(sub._cond)
+        # the waitset reports a triggered condition by its attach argument (the address of the
+        # c_int cyclonedds attached it with): map it back to the subscription's take
+        self._take_by_attach[ct.addressof(self._waitset.attached[-1][1])] = sub.take
+        self._triggered = (ct.c_void_p * len(self._take_by_attach))()
         self._subs.append(sub)
         return sub
 
@@ -439,15 +445,20 @@ class DdsNode:
         """Wait up to timeout_sec (None: until something happens) for data or a due timer, then
         run the callbacks of all ready subscriptions and due timers. Returns how many ran."""
         deadline = math.inf if timeout_sec is None else time.monotonic() + max(0.0, timeout_sec)
-        wait, take = self._waitset.wait, [s.take for s in self._subs]
+        ws, xs, by_attach = self._waitset, self._triggered, self._take_by_attach
+        n = len(self._subs)
         while True:
             now = time.monotonic()
             limit = min([deadline] + [t.next for t in self._timers if not t.cancelled])
             ran = 0
-            if take and wait(int(min(max(limit - now, 0.0), _SLICE) * 1e9)) > 0:
-                for f in take:
-                    ran += f()
-            elif not take and limit > now:
+            if n:
+                # dds_waitset_wait fills xs with the triggered conditions: take only from those
+                k = ws._waitset_wait(ws._ref, xs, n, int(min(max(limit - now, 0.0), _SLICE) * 1e9))
+                if k < 0:
+                    raise RuntimeError(f"waitset wait failed ({k})")
+                for i in range(min(k, n)):
+                    ran += by_attach[xs[i]]()
+            elif limit > now:
                 time.sleep(min(limit - now, _SLICE))
             if self._timers:
                 ran += self._fire_timers()
