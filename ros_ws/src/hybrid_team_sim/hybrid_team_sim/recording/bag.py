@@ -1,16 +1,34 @@
 """Reading recorded runs back: `load_run` (RunData arrays), `iter_messages` (for replay), `bag_info`.
 
-A complete file (footer present) is read with `rosbags.highlevel.AnyReader` using only the schemas
-stored in the file (no type registry).  A file without summary/footer — the writer was killed — is
-scanned record by record: every complete record is parsed with `mcap`'s record classes, chunks
-are CRC-checked and decompressed, the torn tail is dropped, and messages are decoded with a
-`rosbags` typestore built from the schemas found in the file.  Results are flagged `truncated`.
+Two decoders, chosen with `decoder=`:
 
-Message dicts: nested dicts; sequences of messages as lists; numeric/bool arrays as numpy arrays;
-strings as str; builtin_interfaces/Time as {"sec", "nanosec"}.
+* "codec" (default): the raw message bytes are read straight from the MCAP chunks (our own record
+  reader: chunk index of the summary for a complete file, a record-by-record scan otherwise) and
+  decoded with `hybrid_team_control.transport.cdr`, the CDR codec generated from our `.msg` files.
+  A channel uses the codec only if the schema stored in the file describes the same layout as our
+  `.msg` definition (field names, types, array kinds, for the type and every nested type); channels
+  of other types or other versions of a type, and any message the codec rejects, are decoded with a
+  `rosbags` typestore built from the schemas in the file.  `load_run` builds the arrays per
+  agent/topic without per-message dicts: a channel whose messages all share one layout (same
+  size, counts and strings: every channel of a normal recording) is decoded column-wise, one
+  numpy view per field over all its messages, after the codec has decoded its first, middle and
+  last message to exactly the same values (`_Columns`); any other channel message by message.
+  The cyclic GC is paused while a file is decoded (millions of short-lived objects).
+* "rosbags": the reference path.  A complete file (footer present) is read with
+  `rosbags.highlevel.AnyReader` using only the schemas stored in the file (no type registry).  A
+  file without summary/footer (the writer was killed) is scanned record by record with `mcap`'s
+  record classes and decoded with a `rosbags` typestore built from its schemas.
+
+Both give the same results: messages in log-time order (ties: file order), a truncated file read up
+to its last complete chunk (chunks are CRC-checked, the torn tail dropped) and flagged `truncated`.
+
+Message dicts (`iter_messages`): nested dicts; sequences of messages as lists; numeric/bool arrays as
+numpy arrays; strings as str; builtin_interfaces/Time as {"sec", "nanosec"}.
 """
 from __future__ import annotations
 
+import contextlib
+import gc
 import io
 import re
 import struct
@@ -306,8 +324,668 @@ def _iter_scanned(p: Path, scan: _Scan, topics, start, end):
 
 
 # ----------------------------------------------------------------------------------------------
+# Fast path: raw message bytes straight from the MCAP records, decoded with the CDR codec
+# ----------------------------------------------------------------------------------------------
+DECODERS = ("codec", "rosbags")
+_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_FOOTER, _OP_METADATA = 0x03, 0x04, 0x05, 0x06, 0x02, 0x0C
+_OP_CHUNK_INDEX, _OP_METADATA_INDEX = 0x08, 0x0D
+_U64 = struct.Struct("<Q").unpack_from
+_MSG_HEAD = struct.Struct("<HIQQ").unpack_from         # channel_id, sequence, log_time, publish_time
+_CHUNK_HEAD = struct.Struct("<QQQII").unpack_from      # start, end, uncompressed size, crc, len(compression)
+_REC_HEAD = struct.Struct("<BQ").unpack_from           # opcode, record length
+_MSG_CID_TIME = struct.Struct("<H4xQ").unpack_from     # channel_id, (sequence), log_time
+
+
+@dataclass
+class _Raw:
+    """Raw messages of a file, per channel in file order (what the fast decoder starts from)."""
+    schemas: dict = field(default_factory=dict)       # id -> (name, encoding, data bytes)
+    channels: dict = field(default_factory=dict)      # id -> (topic, message_encoding, schema_id)
+    times: dict = field(default_factory=dict)         # channel id -> [log_time]
+    orders: dict = field(default_factory=dict)        # channel id -> [position in the file]
+    datas: dict = field(default_factory=dict)         # channel id -> [CDR bytes]
+    metadata: dict = field(default_factory=dict)
+    torn: int = 0
+    problem: str = ""
+
+
+def _decompress(compression: str, data: bytes, size: int) -> bytes:
+    if compression == "":
+        out = data
+    elif compression == "zstd":
+        import zstandard
+        out = zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+    elif compression == "lz4":
+        import lz4.frame
+        out = lz4.frame.decompress(data)
+    else:
+        raise ValueError(f"unsupported chunk compression {compression!r}")
+    if len(out) != size:
+        raise ValueError(f"chunk decompressed to {len(out)} bytes, expected {size}")
+    return out
+
+
+def _walk_chunk(buf: bytes, times: dict, orders: dict, datas: dict, order: int, others: list) -> int:
+    """Append the message records of a decompressed chunk to the per-channel lists; schema and
+    channel records to `others`. Returns the number of messages; raises on a malformed chunk."""
+    n = len(buf)
+    pos = 0
+    rec_head, msg_head = _REC_HEAD, _MSG_CID_TIME
+    last, lt, lo, ld = None, None, None, None
+    count = 0
+    while pos < n:
+        op, length = rec_head(buf, pos)
+        b = pos + 9
+        pos = b + length
+        if op == _OP_MESSAGE:
+            if length < 22:
+                raise ValueError("message record too short")
+            cid, t = msg_head(buf, b)
+            if cid != last:
+                last = cid
+                lt = times.get(cid)
+                if lt is None:
+                    lt, lo, ld = times[cid], orders[cid], datas[cid] = [], [], []
+                else:
+                    lo, ld = orders[cid], datas[cid]
+            lt.append(t)
+            lo.append(order + count)
+            ld.append(buf[b + 22:pos])
+            count += 1
+        elif op in (_OP_SCHEMA, _OP_CHANNEL):
+            others.append((op, buf[b:pos]))
+    if pos != n:
+        raise ValueError("record runs past the end of the chunk")
+    return count
+
+
+def _chunk_records(rec: bytes, start: int, end: int, raw: _Raw, order: int) -> int:
+    """Parse the chunk record body rec[start:end] into `raw` (all or nothing: a corrupt chunk
+    raises before anything is added). Returns the next message order number."""
+    import zlib
+    _, _, size, crc, clen = _CHUNK_HEAD(rec, start)
+    p = start + 32
+    compression = rec[p:p + clen].decode("utf-8")
+    p += clen
+    (dlen,) = _U64(rec, p)
+    p += 8
+    if p + dlen > end:
+        raise ValueError("chunk data exceeds the record")
+    buf = _decompress(compression, rec[p:p + dlen], size)
+    if crc and zlib.crc32(buf) != crc:
+        raise ValueError("chunk CRC mismatch")
+    others = []                                       # (opcode, body) of schemas/channels
+    times, orders, datas = raw.times, raw.orders, raw.datas
+    before = {cid: len(lst) for cid, lst in times.items()}
+    try:
+        count = _walk_chunk(buf, times, orders, datas, order, others)
+        for op, body in others:
+            _small_record(op, body, raw)
+    except Exception:
+        for cid in list(times):                       # all or nothing: undo this chunk's messages
+            k = before.get(cid)
+            if k is None:
+                del times[cid], orders[cid], datas[cid]
+            else:
+                del times[cid][k:], orders[cid][k:], datas[cid][k:]
+        raise
+    return order + count
+
+
+def _small_record(op: int, body: bytes, raw: _Raw) -> None:
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Channel, Metadata, Schema
+    stream = ReadDataStream(io.BytesIO(body))
+    if op == _OP_SCHEMA:
+        s = Schema.read(stream)
+        raw.schemas[s.id] = (s.name, s.encoding, bytes(s.data))
+    elif op == _OP_CHANNEL:
+        c = Channel.read(stream)
+        raw.channels[c.id] = (c.topic, c.message_encoding, c.schema_id)
+    elif op == _OP_METADATA:
+        m = Metadata.read(stream)
+        raw.metadata[m.name] = dict(m.metadata)
+
+
+def _raw_scan(p: Path) -> _Raw:
+    """Record-by-record scan of the whole file (a truncated one: up to its last complete record),
+    with the same rules as `_scan`: a torn or corrupt record ends the scan (torn = 1)."""
+    out = _Raw()
+    data = p.read_bytes()
+    pos, order = 8, 0
+    while pos < len(data):
+        if pos + 9 > len(data):
+            out.torn, out.problem = 1, "torn record header at the end"
+            break
+        opcode = data[pos]
+        (length,) = _U64(data, pos + 1)
+        body_start, body_end = pos + 9, pos + 9 + length
+        if body_end > len(data):
+            out.torn, out.problem = 1, f"record (opcode 0x{opcode:02x}) cut off at the end"
+            break
+        try:
+            if opcode == _OP_CHUNK:
+                order = _chunk_records(data, body_start, body_end, out, order)
+            elif opcode == _OP_MESSAGE:
+                cid, _, t, _ = _MSG_HEAD(data, body_start)
+                if length < 22:
+                    raise ValueError("message record too short")
+                out.times.setdefault(cid, []).append(t)
+                out.orders.setdefault(cid, []).append(order)
+                out.datas.setdefault(cid, []).append(data[body_start + 22:body_end])
+                order += 1
+            elif opcode in (_OP_SCHEMA, _OP_CHANNEL, _OP_METADATA):
+                _small_record(opcode, data[body_start:body_end], out)
+            elif opcode == _OP_FOOTER:
+                break
+        except Exception as exc:        # a complete-length but corrupt record: stop there
+            out.torn, out.problem = 1, f"corrupt record (opcode 0x{opcode:02x}) at byte {pos}: {exc}"
+            break
+        pos = body_end
+    return out
+
+
+def _summary_records(p: Path, f, raw: _Raw) -> list:
+    """Schemas, channels and metadata (through the metadata index) of a complete file from its
+    summary section, as mcap's reader reads them (record by record up to the footer) into `raw`.
+    Returns the chunk index entries [(chunk start, chunk length)]."""
+    size = f.seek(0, 2)
+    footer_pos = size - 8 - _FOOTER_LEN
+    f.seek(footer_pos)
+    _, _, summary_start, _, _ = struct.unpack("<BQQQI", f.read(_FOOTER_LEN))
+    if summary_start == 0:
+        raise BagError(f"{p}: MCAP file has a footer but no summary")
+    if not 8 <= summary_start <= footer_pos:
+        raise ValueError(f"summary offset {summary_start} outside the file")
+    f.seek(summary_start)
+    data = f.read(footer_pos - summary_start)
+    chunks, metadata_at = [], []
+    pos = 0
+    while pos < len(data):
+        op, length = _REC_HEAD(data, pos)
+        b, pos = pos + 9, pos + 9 + length
+        if pos > len(data):
+            raise ValueError("summary record cut off")
+        if op in (_OP_SCHEMA, _OP_CHANNEL):
+            _small_record(op, data[b:pos], raw)
+        elif op == _OP_CHUNK_INDEX:
+            chunks.append(struct.unpack_from("<QQ", data, b + 16))    # chunk start offset, length
+        elif op == _OP_METADATA_INDEX:
+            metadata_at.append(struct.unpack_from("<QQ", data, b))
+    for offset, length in metadata_at:
+        f.seek(offset)
+        rec = f.read(length)
+        if len(rec) < 9 or rec[0] != _OP_METADATA:
+            raise ValueError(f"no metadata record at byte {offset}")
+        (n,) = _U64(rec, 1)
+        _small_record(_OP_METADATA, rec[9:9 + n], raw)
+    return chunks
+
+
+def _raw_complete(p: Path) -> _Raw:
+    """Raw messages of a complete file: schemas, channels, metadata and the chunk index from the
+    summary (as rosbags and mcap read them), the chunks read in file order."""
+    raw = _Raw()
+    with p.open("rb") as f:
+        try:
+            chunks = _summary_records(p, f, raw)
+        except BagError:
+            raise
+        except Exception as exc:
+            raise BagError(f"{p}: cannot read the MCAP summary: {exc}") from exc
+        if not chunks:                                # unchunked: every record of the file
+            scan = _raw_scan(p)
+            if scan.torn:
+                raise BagError(f"{p}: {scan.problem}")
+            scan.schemas.update(raw.schemas)
+            scan.channels.update(raw.channels)
+            scan.metadata.update(raw.metadata)
+            return scan
+        order = 0
+        for start, clen in sorted(chunks):
+            f.seek(start)
+            rec = f.read(clen)
+            try:
+                if len(rec) < 9 or rec[0] != _OP_CHUNK:
+                    raise ValueError("no chunk record at the indexed offset")
+                (length,) = _U64(rec, 1)
+                if 9 + length > len(rec):
+                    raise ValueError("chunk record shorter than its length")
+                order = _chunk_records(rec, 9, 9 + length, raw, order)
+            except Exception as exc:
+                raise BagError(f"{p}: corrupt chunk at byte {start}: {exc}") from exc
+    return raw
+
+
+def _read_raw(p: Path, complete: bool) -> tuple:
+    """(_Raw, metadata) of a file."""
+    raw = _raw_complete(p) if complete else _raw_scan(p)
+    return raw, raw.metadata
+
+
+# -- choosing a decoder per channel
+def _schema_sections(text: str, type_name: str) -> dict:
+    """ros2msg schema text -> {normalized type name: .msg text} (the type and its nested types)."""
+    from hybrid_team_control.transport import msg_defs
+    parts = re.split(r"^=+[ \t]*\r?$", text, flags=re.M)
+    out = {msg_defs.normalize(type_name): parts[0]}
+    for part in parts[1:]:
+        part = part.lstrip("\r\n")
+        head, _, body = part.partition("\n")
+        head = head.strip()
+        if not head.startswith("MSG:"):
+            raise ValueError(f"schema section without 'MSG:' line: {head!r}")
+        out[msg_defs.normalize(head[4:].strip())] = body
+    return out
+
+
+def _layout_key(mdef) -> tuple:
+    return tuple((f.name, f.type, f.is_array, f.array_size, f.upper_bound) for f in mdef.fields)
+
+
+_CODEC_CACHE: dict = {}
+
+
+def _codec_for(name: str, encoding: str, data: bytes):
+    """The transport codec for a stored schema, or None when our .msg set does not know the type
+    or describes another layout than the schema stored in the file."""
+    key = (name, encoding, data)
+    if key in _CODEC_CACHE:
+        return _CODEC_CACHE[key]
+    codec = None
+    if encoding == "ros2msg":
+        try:
+            from hybrid_team_control.transport import cdr, msg_defs
+            text = data.decode("utf-8")
+            t = msg_defs.normalize(name)
+            if text != msg_defs.schema_text(t):       # not our text: compare the layouts
+                stored = _schema_sections(text, t)
+                for dep in [t] + msg_defs.dependencies(t):
+                    if dep not in stored or _layout_key(msg_defs.parse(stored[dep], dep)) != \
+                            _layout_key(msg_defs.load(dep)):
+                        raise ValueError(f"{dep}: stored layout differs from the .msg file")
+            codec = cdr.codec(t)
+        except Exception:               # noqa: BLE001 - unknown type / other version: rosbags
+            codec = None
+    _CODEC_CACHE[key] = codec
+    return codec
+
+
+class _Decoders:
+    """Decoders of a file's channels: `channel(cid)` -> (topic, type, decode(raw, t) -> message
+    object with the fields as attributes), `to_dict(obj)` -> the message dict. The codec where
+    `_codec_for` allows it, else (and for any message the codec rejects) a rosbags typestore built
+    from the file's schemas."""
+
+    def __init__(self, p: Path, raw: _Raw):
+        self.p = p
+        self.raw = raw
+        self._ts = None
+        self._conv = None
+        self.via = {}                                 # channel id -> "codec" | "rosbags"
+
+    def typestore(self):
+        if self._ts is None:
+            schemas = {n: d.decode("utf-8") for n, e, d in self.raw.schemas.values() if e == "ros2msg"}
+            try:
+                self._ts = _typestore_from_schemas(schemas)
+            except Exception as exc:
+                raise BagError(f"{self.p}: cannot parse the schemas stored in the file: {exc}") from exc
+            self._conv = _Converter(self._ts)
+        return self._ts
+
+    def channel(self, cid: int):
+        """(topic, type_name, decode) for a readable channel, None for one without schema / not CDR."""
+        ch = self.raw.channels.get(cid)
+        if ch is None:
+            return None
+        topic, encoding, sid = ch
+        schema = self.raw.schemas.get(sid)
+        if schema is None or encoding != "cdr":
+            return None
+        name = schema[0]
+        codec = _codec_for(*schema)
+        self.via[cid] = "codec" if codec is not None else "rosbags"
+        p = self.p
+
+        def slow(data, t):
+            try:
+                return self.typestore().deserialize_cdr(data, name)
+            except BagError:
+                raise
+            except Exception as exc:
+                raise BagError(f"{p}: cannot decode a {name} message on {topic} at {t} ns: {exc}") from exc
+
+        if codec is None:
+            return topic, name, slow
+        fast = codec.decode
+
+        def decode(data, t):
+            try:
+                return fast(data)
+            except Exception:           # noqa: BLE001 - what the codec rejects, rosbags may read
+                return slow(data, t)
+        return topic, name, decode
+
+    def codec(self, cid: int):
+        """The transport codec of a channel, None where rosbags decodes it."""
+        ch = self.raw.channels.get(cid)
+        schema = self.raw.schemas.get(ch[2]) if ch else None
+        return _codec_for(*schema) if schema is not None and ch[1] == "cdr" else None
+
+    def decode_all(self, cid: int, datas: list, times) -> list:
+        """Decode a channel's messages (codec in one list comprehension; per message on failure)."""
+        topic, name, decode = self.channel(cid)
+        codec = self.codec(cid)
+        if codec is not None:
+            fast = codec.decode
+            try:
+                return [fast(d) for d in datas]
+            except Exception:           # noqa: BLE001 - redo message by message (fallback / error)
+                pass
+        return [decode(d, int(t)) for d, t in zip(datas, times)]
+
+    def to_dict(self, obj):
+        """Decoded object -> the message dict of `iter_messages` (as the rosbags path gives it)."""
+        if getattr(type(obj), "__ros_type__", None):
+            return _codec_dict(obj)
+        self.typestore()
+        return self._conv(obj)
+
+
+def _codec_dict(obj):
+    """Light codec message -> nested dicts, as `_Converter` makes them from rosbags objects: nested
+    messages as dicts, message sequences as lists, numeric arrays as (owned) numpy arrays, fixed
+    uint8/byte/char arrays as numpy uint8 (rosbags' type for them)."""
+    out = {}
+    for name in obj._fields:
+        v = getattr(obj, name)
+        if getattr(type(v), "__ros_type__", None):
+            v = _codec_dict(v)
+        elif isinstance(v, list):
+            v = [_codec_dict(x) if getattr(type(x), "__ros_type__", None) else x for x in v]
+        elif isinstance(v, (bytes, bytearray)):
+            v = np.frombuffer(bytes(v), dtype=np.uint8).copy()
+        out[name] = v
+    return out
+
+
+def _channel_order(raw: _Raw, cid) -> tuple:
+    """(log times sorted, permutation from file order or None when already sorted) of a channel: a
+    stable sort by log time, which restricted to one channel is the global log-time/file order."""
+    t = np.array(raw.times[cid], dtype=np.uint64)
+    if t.size > 1 and not bool(np.all(t[1:] >= t[:-1])):
+        perm = np.argsort(t, kind="stable")
+        return t[perm], perm
+    return t, None
+
+
+# -- columnar decoding: one numpy view per field for a channel whose messages share one layout
+_PRIM_CODE = {"bool": "?", "byte": "B", "char": "B", "int8": "b", "uint8": "B", "int16": "h",
+              "uint16": "H", "int32": "i", "uint32": "I", "int64": "q", "uint64": "Q",
+              "float32": "f", "float64": "d"}
+_NATIVE = {c: np.dtype(np.bool_) if c == "?" else np.dtype("=" + c) for c in set(_PRIM_CODE.values())}
+
+
+def _plan(type_name: str, row: bytes) -> tuple:
+    """Walk one CDR message of `type_name` (XCDR1 little-endian, as transport/cdr.py writes it:
+    primitives aligned to their size from the byte after the 4-byte header, strings and sequences
+    with a uint32 count, nested structs inline). Returns (entries, counts, end): entries
+    {path: (offset, code, n)}: a primitive (struct code; n None for a scalar, else the element
+    count), a string (code "s", n its UTF-8 bytes), a sequence/array of messages (code "n", n the
+    element count; its elements under path + (k,)); counts: the offsets of every uint32
+    length/count; end: the offset after the last field. Raises on a short row."""
+    from hybrid_team_control.transport import msg_defs
+    entries, counts = {}, []
+    size = len(row)
+
+    def align(pos, a):
+        return pos + (-(pos - 4) % a)
+
+    def u32(pos):
+        if pos + 4 > size:
+            raise ValueError("row too short")
+        counts.append(pos)
+        return struct.unpack_from("<I", row, pos)[0], pos + 4
+
+    def string(pos, path):
+        n, pos = u32(align(pos, 4))
+        if n < 1 or pos + n > size:
+            raise ValueError("bad string length")
+        entries[path] = (pos, "s", n - 1)
+        return pos + n
+
+    def walk(t, pos, path):
+        for f in msg_defs.load(t).fields:
+            p = path + (f.name,)
+            if f.is_array:
+                if f.array_size is None:
+                    n, pos = u32(align(pos, 4))
+                else:
+                    n = f.array_size
+                if f.type == "string":
+                    for k in range(n):
+                        pos = string(pos, p + (k,))
+                elif f.is_primitive:
+                    code = _PRIM_CODE[f.type]
+                    k = struct.calcsize(code)
+                    if n:
+                        pos = align(pos, k)
+                    entries[p] = (pos, code, n)
+                    pos += k * n
+                else:
+                    entries[p] = (pos, "n", n)                    # number of nested elements
+                    for k in range(n):
+                        pos = walk(f.type, pos, p + (k,))
+            elif f.type == "string":
+                pos = string(pos, p)
+            elif f.is_primitive:
+                code = _PRIM_CODE[f.type]
+                pos = align(pos, struct.calcsize(code))
+                entries[p] = (pos, code, None)
+                pos += struct.calcsize(code)
+            else:
+                pos = walk(f.type, pos, p)
+            if pos > size:
+                raise ValueError("row too short")
+        return pos
+
+    end = walk(type_name, 4, ())
+    return entries, counts, end
+
+
+class _Columns:
+    """The messages of one channel as an (N, L) byte matrix with the field offsets of its (single)
+    layout: `column(path)` is the field as an array over the messages (N,) or (N, n).
+
+    Taken only when every message is plain little-endian CDR of the same size, with the same
+    length/count fields (hence the same layout), the same strings and valid bools, and when the
+    codec decodes the first, middle and last message to exactly these columns; any doubt raises
+    ValueError (the caller then decodes message by message)."""
+
+    def __init__(self, codec, datas: list):
+        self.codec, self.datas, self.n = codec, datas, len(datas)
+        sizes = set(map(len, datas))
+        if len(sizes) != 1:
+            raise ValueError("messages of different sizes")
+        L = sizes.pop()
+        self.M = np.frombuffer(b"".join(datas), dtype=np.uint8).reshape(self.n, L)
+        if not (bool((self.M[:, 0] == 0).all()) and bool((self.M[:, 1] == 1).all())):
+            raise ValueError("not all plain CDR little-endian")
+        self.entries, counts, _ = _plan(codec.type_name, datas[0])
+        for pos in counts:                             # same counts -> same layout in every row
+            c = self.M[:, pos:pos + 4]
+            if not bool((c == c[0]).all()):
+                raise ValueError("layouts differ")
+        for path, (pos, code, n) in self.entries.items():
+            if code == "s":                            # the same text in every row (checked below)
+                block = self.M[:, pos:pos + n]
+                if not bool((block == block[0]).all()):
+                    raise ValueError(f"{'.'.join(map(str, path))} differs between messages")
+            elif code == "?" and not bool((self.M[:, pos:pos + (n or 1)] <= 1).all()):
+                raise ValueError("a bool that is neither 0 nor 1")
+        for i in sorted({0, self.n // 2, self.n - 1}):
+            self._check(i)
+
+    def _raw_column(self, path):
+        pos, code, n = self.entries[path]
+        k = struct.calcsize(code)
+        w = k * (1 if n is None else n)
+        block = np.array(self.M[:, pos:pos + w])                # owned, C-contiguous
+        a = block.view(np.dtype("<" + code) if code != "?" else np.bool_)
+        a = a.reshape(self.n) if n is None else a.reshape(self.n, n)
+        return a.astype(_NATIVE[code], copy=False) if a.dtype != _NATIVE[code] else a
+
+    def column(self, path):
+        return self._raw_column(tuple(path))
+
+    def count(self, path) -> int:
+        return int(self.entries[tuple(path)][2])
+
+    def string(self, path) -> str:
+        """A string field (the same in every message)."""
+        pos, _, n = self.entries[tuple(path)]
+        return bytes(self.M[0, pos:pos + n]).decode("utf-8")
+
+    def _check(self, i):
+        """Row i as the codec decodes it == the columns (every field, bit for bit)."""
+        msg = self.codec.decode(self.datas[i])
+        for path, (pos, code, n) in self.entries.items():
+            v = msg
+            for p in path:
+                v = v[p] if isinstance(p, int) else getattr(v, p)
+            if code == "n":
+                ok = len(v) == n
+            elif code == "s":
+                ok = v == bytes(self.M[i, pos:pos + n]).decode("utf-8")
+            else:
+                w = struct.calcsize(code) * (1 if n is None else n)
+                mine = bytes(self.M[i, pos:pos + w])                 # little-endian, as stored
+                want = bytes(v) if isinstance(v, (bytes, bytearray)) else \
+                    np.asarray(v, dtype=np.dtype("<" + code) if code != "?" else np.bool_).tobytes()
+                ok = mine == want
+            if not ok:
+                raise ValueError(f"columns disagree with the codec at {'.'.join(map(str, path))}")
+
+
+class _ColTable:
+    """A channel decoded column-wise (see _Columns); `objects()` decodes it message by message."""
+
+    def __init__(self, cols: _Columns, decode_all):
+        self.cols, self.n, self._decode_all = cols, cols.n, decode_all
+
+    def ints(self, name):
+        return self.cols.column((name,)).astype(np.int64)
+
+    def floats(self, name, default=None):
+        return self.cols.column((name,)).astype(float)
+
+    def rows(self, name):
+        return self.cols.column((name,) if isinstance(name, str) else name).astype(float, copy=False)
+
+    def first(self, name):
+        return self.cols.column((name,))[0].item()
+
+    def time(self, field_path):
+        sec = self.cols.column(field_path + ("sec",)).astype(float)
+        nsec = self.cols.column(field_path + ("nanosec",)).astype(float)
+        return sec + nsec * 1e-9
+
+    def stamps(self):
+        return self.time(("header", "stamp"))
+
+    def objects(self):
+        return self._decode_all()
+
+
+class _ObjTable:
+    """A channel decoded message by message (codec objects or rosbags objects)."""
+
+    def __init__(self, msgs: list):
+        self.msgs, self.n = msgs, len(msgs)
+
+    def ints(self, name):
+        return np.array([int(getattr(m, name)) for m in self.msgs], dtype=np.int64)
+
+    def floats(self, name, default=None):
+        if default is None:
+            return np.array([float(getattr(m, name)) for m in self.msgs], dtype=float)
+        return np.array([float(getattr(m, name, default)) for m in self.msgs], dtype=float)
+
+    def rows(self, name):
+        return [getattr(m, name) for m in self.msgs]
+
+    def first(self, name):
+        return getattr(self.msgs[0], name)
+
+    def stamps(self):
+        return np.array([_stamp_of(m) for m in self.msgs], dtype=float)
+
+    def objects(self):
+        return self.msgs
+
+
+def _table(codec, datas: list, decode_all):
+    """_ColTable when the channel's messages share one layout (checked), else _ObjTable."""
+    if codec is not None and len(datas) >= 2:
+        try:
+            return _ColTable(_Columns(codec, datas), decode_all)
+        except Exception:               # noqa: BLE001 - any doubt: message by message
+            pass
+    return _ObjTable(decode_all())
+
+
+def _iter_codec(p: Path, complete: bool, topics, start, end):
+    raw, _ = _read_raw(p, complete)
+    dec = _Decoders(p, raw)
+    chans = {}
+    for cid in raw.times:
+        ch = dec.channel(cid)
+        if ch is not None and (topics is None or ch[0] in topics):
+            chans[cid] = ch
+    if not chans:
+        return
+    # global order: stable by log time over file order; filtered by [start, end]
+    all_t = np.concatenate([np.asarray(raw.times[c], dtype=np.uint64) for c in chans])
+    all_o = np.concatenate([np.asarray(raw.orders[c], dtype=np.int64) for c in chans])
+    all_c = np.concatenate([np.full(len(raw.times[c]), c, dtype=np.int64) for c in chans])
+    all_i = np.concatenate([np.arange(len(raw.times[c]), dtype=np.int64) for c in chans])
+    keep = np.ones(all_t.size, dtype=bool)
+    if start is not None:
+        keep &= all_t >= np.uint64(max(start, 0))
+    if end is not None:
+        keep &= (all_t <= np.uint64(end)) if end >= 0 else np.zeros(all_t.size, dtype=bool)
+    idx = np.flatnonzero(keep)
+    idx = idx[np.lexsort((all_o[idx], all_t[idx]))]
+    for k in idx.tolist():
+        cid, i = int(all_c[k]), int(all_i[k])
+        topic, typ, decode = chans[cid]
+        t = raw.times[cid][i]
+        yield topic, typ, t, dec.to_dict(decode(raw.datas[cid][i], t))
+
+
+@contextlib.contextmanager
+def _gc_paused():
+    """The cyclic GC off while a file's messages are decoded: millions of small, acyclic objects
+    would otherwise trigger repeated full collections (several times the decoding itself)."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
+# ----------------------------------------------------------------------------------------------
 # Public API
 # ----------------------------------------------------------------------------------------------
+def _decoder(decoder: str) -> str:
+    if decoder not in DECODERS:
+        raise ValueError(f"decoder {decoder!r}: expected one of {', '.join(DECODERS)}")
+    return decoder
+
+
 def bag_info(path) -> BagInfo:
     """Topics (type, count, stored QoS), metadata records, time range; `truncated` when the file
     has no footer (then everything is from the complete records found)."""
@@ -317,18 +995,33 @@ def bag_info(path) -> BagInfo:
     return _scan_info(p, _scan(p))
 
 
-def iter_messages(path, topics=None, start=None, end=None):
-    """Yield (topic, type_name, log_time_ns, message_dict) in log-time order.
+def iter_messages(path, topics=None, start=None, end=None, decoder: str = "codec"):
+    """Yield (topic, type_name, log_time_ns, message_dict) in log-time order (ties: file order).
     `topics`: iterable of topic names (None: all); `start` / `end`: log-time bounds in ns,
-    both inclusive (None: unbounded)."""
+    both inclusive (None: unbounded). `decoder`: "codec" (fast, default) or "rosbags" (reference)."""
+    _decoder(decoder)
     p, complete = _check_file(path)
     topics = None if topics is None else set(topics)
     start = None if start is None else int(start)
     end = None if end is None else int(end)
-    if complete:
+    if decoder == "codec":
+        yield from _iter_codec(p, complete, topics, start, end)
+    elif complete:
         yield from _iter_complete(p, topics, start, end)
     else:
         yield from _iter_scanned(p, _scan(p), topics, start, end)
+
+
+def load_run(path, decoder: str = "codec") -> RunData:
+    """The recorded run as arrays (see run_data.py). Falls back to the record scan when the file
+    has no footer (writer killed): `truncated=True`, all complete chunks read.
+    `decoder`: "codec" (fast, default) or "rosbags" (the reference path); both give the same RunData."""
+    _decoder(decoder)
+    p, complete = _check_file(path)
+    if decoder == "codec":
+        with _gc_paused():
+            return _load_run_codec(p, complete)
+    return _load_run_rosbags(p, complete)             # as it always was (the reference)
 
 
 def _stamp(msg) -> float:
@@ -358,10 +1051,9 @@ def _stack(rows: list, what: str, dropped: dict):
     return arr, keep
 
 
-def load_run(path) -> RunData:
-    """The recorded run as arrays (see run_data.py). Falls back to the record scan when the file
-    has no footer (writer killed): `truncated=True`, all complete chunks read."""
-    p, complete = _check_file(path)
+def _load_run_rosbags(p: Path, complete: bool) -> RunData:
+    """load_run with the reference decoder (rosbags AnyReader / record scan + rosbags typestore,
+    messages as dicts)."""
     if complete:
         info = _info_complete(p)
         messages = _iter_complete(p, None, None, None)
@@ -403,7 +1095,16 @@ def load_run(path) -> RunData:
         agents[agent_id] = a
     agents = dict(sorted(agents.items(), key=lambda kv: (kv[1].team, kv[1].index, kv[0])))
 
-    # reference: order by stamp; offsets aligned (NaN where an agent is absent from a sample)
+    reference_t, r01, offsets = _reference_arrays(ref_t, ref_r01, ref_offsets, dropped)
+    run = RunData(path=str(p), agents=agents, reference_t=reference_t, r01=r01, offsets=offsets,
+                  clock=np.array(clock, dtype=float), metadata=info.metadata,
+                  message_counts=counts, truncated=not complete, dropped=dropped)
+    return run
+
+
+def _reference_arrays(ref_t: list, ref_r01: list, ref_offsets: list, dropped: dict) -> tuple:
+    """(reference_t, r01, offsets) of the /formation/reference samples (in log-time order): ordered
+    by stamp; offsets aligned (NaN where an agent is absent from a sample)."""
     order = np.argsort(np.array(ref_t), kind="stable") if ref_t else np.zeros(0, dtype=int)
     reference_t = np.array(ref_t, dtype=float)[order] if ref_t else np.zeros(0)
     r01, keep = _stack([ref_r01[i] for i in order], "/formation/reference r01", dropped)
@@ -422,11 +1123,163 @@ def load_run(path) -> RunData:
                 dropped[f"/formation/reference offset {aid}"] = \
                     dropped.get(f"/formation/reference offset {aid}", 0) + 1
         offsets[aid] = rows
+    return reference_t, r01, offsets
 
-    run = RunData(path=str(p), agents=agents, reference_t=reference_t, r01=r01, offsets=offsets,
-                  clock=np.array(clock, dtype=float), metadata=info.metadata,
-                  message_counts=counts, truncated=not complete, dropped=dropped)
-    return run
+
+def _stamp_of(m) -> float:
+    st = m.header.stamp
+    return int(st.sec) + int(st.nanosec) * 1e-9
+
+
+def _load_run_codec(p: Path, complete: bool) -> RunData:
+    """load_run with the fast decoder. Per channel: the raw messages sorted by log time; a channel
+    whose messages all share one layout is decoded column-wise (`_Columns`: one numpy view per
+    field, checked against the codec), any other message by message with the codec (or rosbags,
+    see `_Decoders`). The arrays are then built per agent/topic without per-message dicts. Same
+    result as the rosbags path (`_load_run_rosbags`), field by field."""
+    raw, metadata = _read_raw(p, complete)
+    dec = _Decoders(p, raw)
+    per_topic: dict = {}
+    for cid in raw.times:
+        ch = dec.channel(cid)
+        if ch is None:
+            continue
+        t, perm = _channel_order(raw, cid)
+        datas, orders = raw.datas[cid], raw.orders[cid]
+        if perm is not None:
+            datas, orders = [datas[i] for i in perm], [orders[i] for i in perm]
+        if datas:
+            per_topic.setdefault(ch[0], []).append((cid, t, orders, datas))
+    topics = []
+    for topic, parts in per_topic.items():
+        if len(parts) == 1:
+            cid, t, orders, datas = parts[0]
+            relevant = topic in ("/clock", "/formation/reference") or _AGENT_TOPIC.match(topic)
+            codec = dec.codec(cid) if relevant else None
+            table = _table(codec, datas, lambda cid=cid, datas=datas, t=t: dec.decode_all(cid, datas, t))
+        else:                                         # several channels on one topic: merge
+            t = np.concatenate([x[1] for x in parts])
+            o = np.concatenate([np.asarray(x[2], dtype=np.int64) for x in parts])
+            allm = [m for x in parts for m in dec.decode_all(x[0], x[3], x[1])]
+            idx = np.lexsort((o, t))
+            t, orders, table = t[idx], o[idx].tolist(), _ObjTable([allm[i] for i in idx])
+        topics.append(((int(t[0]), int(orders[0])), topic, table))
+    topics.sort(key=lambda x: x[0])                   # topics in the order of their first message
+
+    counts: dict = {}
+    per_agent: dict = {}                 # agent_id -> kind -> table
+    ref_t, ref_r01, ref_offsets, clock, ref_cols = [], [], [], np.zeros(0), None
+    for _, topic, table in topics:
+        counts[topic] = table.n
+        if topic == "/clock":
+            clock = table.time(("clock",)) if isinstance(table, _ColTable) else \
+                np.array([int(m.clock.sec) + int(m.clock.nanosec) * 1e-9 for m in table.msgs], dtype=float)
+            continue
+        if topic == "/formation/reference":
+            ref_cols = _reference_columns(table)
+            if ref_cols is None:
+                ref_t, ref_r01, ref_offsets = _reference_lists(table)
+            continue
+        m = _AGENT_TOPIC.match(topic)
+        if m:
+            per_agent.setdefault(m["agent"], {})[m["kind"]] = table
+
+    dropped: dict = {}
+    agents = {}
+    for agent_id, kinds in per_agent.items():
+        team, index, role = _parse_agent_id(agent_id)
+        states = kinds.get("state")
+        if states is not None:
+            team, index = int(states.first("team")), int(states.first("index"))
+            role = "leader" if int(states.first("role")) == 0 else "follower"
+        a = AgentSeries(agent_id=agent_id, team=team, index=index, role=role)
+        _fill_tables(a, kinds, agent_id, dropped)
+        agents[agent_id] = a
+    agents = dict(sorted(agents.items(), key=lambda kv: (kv[1].team, kv[1].index, kv[0])))
+    if ref_cols is not None:
+        reference_t, r01, offsets = ref_cols
+    else:
+        reference_t, r01, offsets = _reference_arrays(ref_t, ref_r01, ref_offsets, dropped)
+    return RunData(path=str(p), agents=agents, reference_t=reference_t, r01=r01, offsets=offsets,
+                   clock=np.asarray(clock, dtype=float), metadata=metadata,
+                   message_counts=counts, truncated=not complete, dropped=dropped)
+
+
+def _reference_columns(table):
+    """`_reference_arrays` of a column-wise /formation/reference (its messages all list the same
+    agents in the same order, so no row is dropped or NaN): (reference_t, r01, offsets); None for
+    a message-by-message table."""
+    if not isinstance(table, _ColTable):
+        return None
+    cols = table.cols
+    ids = [cols.string(("offsets", i, "agent_id")) for i in range(cols.count(("offsets",)))]
+    t = table.stamps()
+    order = np.argsort(t, kind="stable")
+    last = {aid: i for i, aid in enumerate(ids)}     # a repeated agent: its last offset (as a dict)
+    offsets = {aid: table.rows(("offsets", last[aid], "offset"))[order]
+               for aid in sorted(last, key=lambda a: (_parse_agent_id(a)[:2], a))}
+    return t[order], table.rows("r01")[order], offsets
+
+
+def _reference_lists(table) -> tuple:
+    """(stamps, r01 rows, [{agent_id: offset}]) of the /formation/reference messages."""
+    msgs = table.objects()
+    return ([_stamp_of(m) for m in msgs], [np.asarray(m.r01, dtype=float) for m in msgs],
+            [{o.agent_id: np.asarray(o.offset, dtype=float) for o in m.offsets} for m in msgs])
+
+
+def _fill_tables(a: AgentSeries, kinds: dict, agent_id: str, dropped: dict) -> None:
+    """`_fill` for decoded tables (`_ColTable` / `_ObjTable`)."""
+    def block(kind, arrays):
+        tab = kinds.get(kind)
+        if tab is None or tab.n == 0:
+            return None
+        steps = tab.ints("step")
+        order = np.argsort(steps, kind="stable")
+        ident = bool(np.all(order == np.arange(order.size)))
+        t = tab.stamps()
+        if not ident:
+            steps, t = steps[order], t[order]
+        keep_all = np.ones(tab.n, dtype=bool)
+        stacked = {}
+        for name in arrays:
+            rows = tab.rows(name)
+            if isinstance(rows, np.ndarray):          # one layout: every row has the same length
+                arr, keep = (rows if ident else rows[order]), np.ones(tab.n, dtype=bool)
+            else:
+                arr, keep = _stack(rows if ident else [rows[i] for i in order],
+                                   f"/{agent_id}/{kind} {name}", dropped)
+            stacked[name] = (arr, keep)
+            keep_all &= keep
+        out = {name: (arr if keep_all.all() else _reselect(arr, keep, keep_all))
+               for name, (arr, keep) in stacked.items()}
+
+        def scalar(col):                              # a per-message column, sorted and kept
+            return (col if ident else col[order])[keep_all]
+        return tab, scalar, steps[keep_all], t[keep_all], out
+
+    b = block("state", ["state"])
+    if b:
+        _, _, a.state_step, a.state_t, arr = b
+        a.state = arr["state"]
+    b = block("command", ["torque"])
+    if b:
+        _, _, a.command_step, a.command_t, arr = b
+        a.torque = arr["torque"]
+    b = block("diagnostics", ["tracking_error", "reference_state", "error_state", "feedback"])
+    if b:
+        tab, scalar, a.diag_step, a.diag_t, arr = b
+        a.tracking_error, a.reference_state = arr["tracking_error"], arr["reference_state"]
+        a.error_state, a.feedback = arr["error_state"], arr["feedback"]
+        a.position_error = scalar(tab.floats("position_error"))
+        a.compute_time_us = scalar(tab.floats("compute_time_us"))
+        a.compute_cpu_us = scalar(tab.floats("compute_cpu_us", np.nan))        # older bags: NaN
+        a.dropped_inputs = scalar(tab.ints("dropped_inputs"))
+        a.missed_deadlines = scalar(tab.ints("missed_deadlines"))
+    b = block("injected", ["disturbance", "coupling"])
+    if b:
+        _, _, a.injected_step, a.injected_t, arr = b
+        a.disturbance, a.coupling = arr["disturbance"], arr["coupling"]
 
 
 def _sorted_by_step(msgs):
@@ -472,6 +1325,7 @@ def _fill(a: AgentSeries, kinds: dict, agent_id: str, dropped: dict) -> None:
         a.error_state, a.feedback = arr["error_state"], arr["feedback"]
         a.position_error = np.array([float(m["position_error"]) for m in ms], dtype=float)
         a.compute_time_us = np.array([float(m["compute_time_us"]) for m in ms], dtype=float)
+        a.compute_cpu_us = np.array([float(m.get("compute_cpu_us", np.nan)) for m in ms], dtype=float)   # older bags: NaN
         a.dropped_inputs = np.array([int(m["dropped_inputs"]) for m in ms], dtype=np.int64)
         a.missed_deadlines = np.array([int(m["missed_deadlines"]) for m in ms], dtype=np.int64)
     b = block("injected", ["disturbance", "coupling"])

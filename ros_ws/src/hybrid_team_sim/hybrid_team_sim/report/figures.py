@@ -13,6 +13,11 @@ fails on a short run: every time window is clipped to the recorded times.
     fig10  wheel torques of that leader and joint torques of its follower 1 (first 10 s)
     fig11-13  H-infinity vs H2 overlays (leader pose, leader velocity, follower 1 pose)
     step   H-infinity vs H2 position errors around the step window
+
+Figures are drawn on matplotlib `Figure` objects with an Agg canvas (no pyplot, nothing global to
+close). Lines longer than MAX_PLOT_POINTS samples are thinned for drawing only (per bucket the
+samples of each series' minimum and maximum, see `_thin`), which keeps the envelope and peaks at
+the figures' resolution; the metrics never see thinned data.
 """
 from __future__ import annotations
 
@@ -30,6 +35,7 @@ DPI = 110
 TEAM_COLORS = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown",
                "tab:pink", "tab:olive", "tab:cyan", "tab:gray"]
 LABEL_STYLE = {"hinf": ("tab:blue", "-", "H∞"), "h2": ("tab:red", "--", "H2")}
+MAX_PLOT_POINTS = 6000     # per drawn line; longer series are thinned for drawing (see _thin)
 
 
 class FigureSkipped(Exception):
@@ -42,6 +48,50 @@ def _new(nrows=1, ncols=1, size=(8.0, 5.0)):
     FigureCanvasAgg(fig)
     axes = fig.subplots(nrows, ncols, squeeze=False)
     return fig, axes
+
+
+def _thin(n: int, series, max_points: int):
+    """Indices of the samples to draw of n samples (None: all of them). Beyond `max_points`, the
+    samples are cut into buckets and each bucket keeps, for every series, the samples of its
+    minimum and maximum (so the envelope, peaks and spikes survive at any figure resolution),
+    plus the first and last sample and every non-finite sample with its neighbours (gaps stay
+    where they were). For drawing only: the metrics always use every sample."""
+    if n <= max_points:
+        return None
+    series = [np.asarray(y, dtype=float) for y in series]
+    buckets = max(1, max_points // (2 * len(series)))
+    size = -(-n // buckets)
+    pad = buckets * size - n
+    keep = [np.array([0, n - 1])]
+    base = np.arange(buckets) * size
+    for y in series:
+        bad = ~np.isfinite(y)
+        if bad.any():
+            i = np.flatnonzero(bad)
+            keep.append(np.clip(np.concatenate([i - 1, i, i + 1]), 0, n - 1))
+        lo = np.concatenate([np.where(bad, np.inf, y), np.full(pad, np.inf)]).reshape(buckets, size)
+        hi = np.concatenate([np.where(bad, -np.inf, y), np.full(pad, -np.inf)]).reshape(buckets, size)
+        keep += [base + lo.argmin(axis=1), base + hi.argmax(axis=1)]
+    idx = np.unique(np.concatenate(keep))
+    return idx[idx < n]
+
+
+def _line(ax, x, y, *args, **kw):
+    """ax.plot of a series, thinned for drawing (see _thin) when longer than MAX_PLOT_POINTS."""
+    x, y = np.asarray(x), np.asarray(y)
+    idx = _thin(len(x), [y], MAX_PLOT_POINTS) if len(x) == len(y) else None
+    if idx is not None:
+        x, y = x[idx], y[idx]
+    return ax.plot(x, y, *args, **kw)
+
+
+def _path(ax, x, y, *args, **kw):
+    """ax.plot of a planar path, thinned along the path (extremes of x and of y per bucket)."""
+    x, y = np.asarray(x), np.asarray(y)
+    idx = _thin(len(x), [x, y], MAX_PLOT_POINTS) if len(x) == len(y) else None
+    if idx is not None:
+        x, y = x[idx], y[idx]
+    return ax.plot(x, y, *args, **kw)
 
 
 def _save(fig, path) -> Path:
@@ -129,12 +179,12 @@ def plot_trajectories(run, path, snapshots: Iterable = (0.0, 80.0, 170.0), obsta
     for aid, (t, xy, _) in series.items():
         a = run.agents[aid]
         c = TEAM_COLORS[(a.team - 1) % len(TEAM_COLORS)]
-        ax.plot(xy[:, 0], xy[:, 1], color=c, lw=1.6 if a.role == "leader" else 0.8,
-                alpha=1.0 if a.role == "leader" else 0.7)
+        _path(ax, xy[:, 0], xy[:, 1], color=c, lw=1.6 if a.role == "leader" else 0.8,
+              alpha=1.0 if a.role == "leader" else 0.7)
         if a.role == "leader":
             ref = _ref(a)
             if ref is not None:
-                ax.plot(ref[1][:, 0], ref[1][:, 1], color="k", ls="--", lw=0.7, alpha=0.6)
+                _path(ax, ref[1][:, 0], ref[1][:, 1], color="k", ls="--", lw=0.7, alpha=0.6)
     snaps = sorted({float(np.clip(s, rng[0], rng[1])) for s in (snapshots or ())})
     for s in snaps:
         for team in teams:
@@ -178,8 +228,8 @@ def plot_trajectories(run, path, snapshots: Iterable = (0.0, 80.0, 170.0), obsta
 def _tracking(ax, t, y, tr, yr, name, unit, angle=False):
     if angle:
         y, yr = np.unwrap(y), np.unwrap(yr)
-    ax.plot(t, y, color="tab:blue", lw=1.2, label="actual")
-    ax.plot(tr, yr, color="k", ls="--", lw=1.0, label="reference X_r")
+    _line(ax, t, y, color="tab:blue", lw=1.2, label="actual")
+    _line(ax, tr, yr, color="k", ls="--", lw=1.0, label="reference X_r")
     ax.set_xlabel("t [s]")
     ax.set_ylabel(f"{name} [{unit}]")
     ax.grid(alpha=0.3)
@@ -283,8 +333,8 @@ def plot_joint_error(run, path, t_max: float = 10.0) -> Path:
     fig, ax = _new(size=(9.0, 4.5))
     ax = ax[0, 0]
     for k in range(4):
-        ax.plot(grid, mean[:, k], lw=1.0, label=f"q~_{9 + k}")
-    ax.plot(grid, mnorm, color="k", lw=1.6, label="mean ‖q~_red‖")
+        _line(ax, grid, mean[:, k], lw=1.0, label=f"q~_{9 + k}")
+    _line(ax, grid, mnorm, color="k", lw=1.6, label="mean ‖q~_red‖")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("joint error [rad]")
     ax.grid(alpha=0.3)
@@ -313,7 +363,7 @@ def plot_torques(run, path, team: int | None = None, follower: int = 1, t_max: f
     for k, (a, what, t, U) in enumerate(panels):
         axk = ax[0, k]
         for c in range(U.shape[1]):
-            axk.plot(t, U[:, c], lw=0.9, label=f"U{c + 1}")
+            _line(axk, t, U[:, c], lw=0.9, label=f"U{c + 1}")
         axk.set_xlabel("t [s]")
         axk.set_ylabel("torque [N·m]")
         axk.set_title(f"{a.agent_id}: {what}")
@@ -345,7 +395,7 @@ def _comparison(runs: Mapping, path, index: int, columns, title, team=None, wind
             if col >= S.shape[1]:
                 continue
             y = np.unwrap(S[:, col]) if ang else S[:, col]
-            ax[0, c].plot(t[m], y[m], color=color, ls=ls, lw=1.2, label=name)
+            _line(ax[0, c], t[m], y[m], color=color, ls=ls, lw=1.2, label=name)
             ax[0, c].set_xlabel("t [s]")
             ax[0, c].set_ylabel(f"{yname} [{unit}]")
             ax[0, c].grid(alpha=0.3)
@@ -356,7 +406,7 @@ def _comparison(runs: Mapping, path, index: int, columns, title, team=None, wind
             for c, (col, _, _, ang) in enumerate(columns):
                 rcol = col if a.role == "leader" else col - 12
                 y = np.unwrap(Xr[:, rcol]) if ang else Xr[:, rcol]
-                ax[0, c].plot(tr[mr], y[mr], color="k", ls=":", lw=1.0, label="reference")
+                _line(ax[0, c], tr[mr], y[mr], color="k", ls=":", lw=1.0, label="reference")
             ref_drawn = True
     ax[0, 0].legend(fontsize=8)
     fig.suptitle(title + (f", {window[0]:g}-{window[1]:g} s" if window else ""))
@@ -436,7 +486,7 @@ def plot_step_overlay(runs: Mapping, path, window=(60.0, 70.0), margin: float = 
                 continue
             m = _window(t, *w)
             if m.any():
-                axp.plot(t[m], y[m], color=color, ls=ls, lw=1.2, label=name)
+                _line(axp, t[m], y[m], color=color, ls=ls, lw=1.2, label=name)
                 drawn += 1
     if drawn == 0:
         raise FigureSkipped(f"no tracking errors of team {team} inside {w[0]:g}-{w[1]:g} s")

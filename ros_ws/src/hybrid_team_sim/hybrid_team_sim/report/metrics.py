@@ -16,6 +16,7 @@ Conventions
 """
 from __future__ import annotations
 
+import contextvars
 import copy
 import math
 from typing import Iterable, Mapping
@@ -477,14 +478,23 @@ def coupled_agents(run, agent_id: str, graph: Mapping | None = None) -> list:
             if a.role == "follower" and a.team == me.team and a.agent_id != agent_id]
 
 
+_RUN_CACHE: contextvars.ContextVar = contextvars.ContextVar("metrics_run_cache", default=None)
+
+
 def _hitch_length(cfg) -> float | None:
     if cfg.get("hitch_length") is not None:
         return float(cfg["hitch_length"])
+    cache = _RUN_CACHE.get()                  # one compute_metrics: the YAML is read once, not per agent
+    if cache is not None and "hitch_length" in cache:
+        return cache["hitch_length"]
     try:
         from hybrid_team_control.models.params import load_tractor_trailer
-        return float(load_tractor_trailer().d)
+        d = float(load_tractor_trailer().d)
     except Exception:  # noqa: BLE001 - the fallback below says how r was obtained
-        return None
+        d = None
+    if cache is not None:
+        cache["hitch_length"] = d
+    return d
 
 
 def reference_input(run, agent, cfg) -> tuple:
@@ -804,7 +814,11 @@ def compute_metrics(run, gains: Mapping | None = None, config: Mapping | None = 
     summary with "by_role" aggregates.
     """
     cfg = resolve_config(config)
-    agents = {aid: agent_metrics(run, a, gains, cfg) for aid, a in run.agents.items()}
+    token = _RUN_CACHE.set({})
+    try:
+        agents = {aid: agent_metrics(run, a, gains, cfg) for aid, a in run.agents.items()}
+    finally:
+        _RUN_CACHE.reset(token)
     times = [x for a in agents.values() for x in (a.get("t_start_s"), a.get("t_end_s")) if x is not None]
     summary = _agg(agents)
     summary["by_role"] = {role: _agg({k: v for k, v in agents.items() if v["role"] == role})

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
+import functools
 import json
 import os
 import sys
@@ -53,12 +54,19 @@ def split_config(config: Mapping | None) -> tuple:
 # ----------------------------------------------------------------------------- scenario metadata
 def _scenario(run) -> dict:
     try:
-        import yaml
         text = (getattr(run, "metadata", None) or {}).get("hybrid_team", {}).get("scenario_yaml")
-        doc = yaml.safe_load(text) if text else None
-        return doc if isinstance(doc, dict) else {}
+        return _parse_scenario(text) if text else {}
     except Exception:  # noqa: BLE001 - metadata is optional
         return {}
+
+
+@functools.lru_cache(maxsize=8)
+def _parse_scenario(text: str) -> dict:
+    """The scenario YAML as a dict ({} if it is not a mapping), parsed once per text (read-only:
+    callers only look keys up)."""
+    import yaml
+    doc = yaml.safe_load(text)
+    return doc if isinstance(doc, dict) else {}
 
 
 def _find_key(doc, key):
