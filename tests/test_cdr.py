@@ -22,7 +22,6 @@ import numpy as np
 import pytest
 
 from hybrid_team_control.transport import cdr, create_node, idl, msg_defs, qos
-from hybrid_team_control.transport import node as node_mod
 
 MSG_DIR = Path(__file__).resolve().parents[1] / "ros_ws" / "src" / "hybrid_team_msgs" / "msg"
 OUR_TYPES = sorted(f"hybrid_team_msgs/msg/{p.stem}" for p in MSG_DIR.glob("*.msg"))
@@ -413,16 +412,6 @@ def test_garbage_bytes_never_crash_or_half_decode():
 
 # ----------------------------------------------------------------------------------------------
 # Through the DDS backend
-
-@pytest.fixture
-def domain(monkeypatch):
-    did = random.randint(100, 200)
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(did))
-    monkeypatch.setenv("ROS_LOCALHOST_ONLY", "1")
-    monkeypatch.delenv("ROS_AUTOMATIC_DISCOVERY_RANGE", raising=False)
-    monkeypatch.setenv(node_mod.ENV_BACKEND, "dds")
-    return did
-
 
 CHILD = r"""
 import json, sys

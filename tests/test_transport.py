@@ -29,17 +29,6 @@ OUR_TYPES = sorted(f"hybrid_team_msgs/msg/{p.stem}" for p in MSG_DIR.glob("*.msg
 TOPIC = "/team1/leader/state"
 
 
-@pytest.fixture
-def domain(monkeypatch):
-    """A fresh domain id, set (with localhost-only discovery) for this process and children."""
-    did = random.randint(100, 200)
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(did))
-    monkeypatch.setenv("ROS_LOCALHOST_ONLY", "1")
-    monkeypatch.delenv("ROS_AUTOMATIC_DISCOVERY_RANGE", raising=False)
-    monkeypatch.setenv(node_mod.ENV_BACKEND, "dds")
-    return did
-
-
 # --------------------------------------------------------------------------------------------
 # (a) generated types
 

@@ -305,6 +305,18 @@ def _cross(ax, ay, az, bx, by, bz):
 
 
 @njit(cache=True)
+def _inertia_times(m, sx, sy, sz, Jc, lx, ly, lz, ax, ay, az):
+    """Spatial inertia (mass m, first moment s = m c, rotational inertia Jc about the base origin)
+    times the motion (linear l, angular a): [m l - s x a; Jc a + s x l]."""
+    u = _cross(sx, sy, sz, ax, ay, az)
+    w = _cross(sx, sy, sz, lx, ly, lz)
+    return (m * lx - u[0], m * ly - u[1], m * lz - u[2],
+            Jc[0, 0] * ax + Jc[0, 1] * ay + Jc[0, 2] * az + w[0],
+            Jc[1, 0] * ax + Jc[1, 1] * ay + Jc[1, 2] * az + w[1],
+            Jc[2, 0] * ax + Jc[2, 1] * ay + Jc[2, 2] * az + w[2])
+
+
+@njit(cache=True)
 def _leg_bodies(q, leg, dyn, S, s, J, R):
     """Per joint c of `leg` in base coordinates at q: motion subspace S[c] = [o_c x a_c; a_c]
     (joint origin o_c, axis a_c), and link c's first moment s[c] = m_c p_c (COM p_c) and
@@ -381,18 +393,8 @@ def leg_dynamics(q, qd, leg, dyn, M6, h6, work):
         awx, awy, awz = awx + t3[0], awy + t3[1], awz + t3[2]
         m, sx, sy, sz = mass[leg, c], s[c, 0], s[c, 1], s[c, 2]
         # momentum p = I v and I a
-        u = _cross(sx, sy, sz, wx, wy, wz)
-        plx, ply, plz = m * vx - u[0], m * vy - u[1], m * vz - u[2]
-        u = _cross(sx, sy, sz, vx, vy, vz)
-        pnx = J[c, 0, 0] * wx + J[c, 0, 1] * wy + J[c, 0, 2] * wz + u[0]
-        pny = J[c, 1, 0] * wx + J[c, 1, 1] * wy + J[c, 1, 2] * wz + u[1]
-        pnz = J[c, 2, 0] * wx + J[c, 2, 1] * wy + J[c, 2, 2] * wz + u[2]
-        u = _cross(sx, sy, sz, awx, awy, awz)
-        flx, fly, flz = m * alx - u[0], m * aly - u[1], m * alz - u[2]
-        u = _cross(sx, sy, sz, alx, aly, alz)
-        fnx = J[c, 0, 0] * awx + J[c, 0, 1] * awy + J[c, 0, 2] * awz + u[0]
-        fny = J[c, 1, 0] * awx + J[c, 1, 1] * awy + J[c, 1, 2] * awz + u[1]
-        fnz = J[c, 2, 0] * awx + J[c, 2, 1] * awy + J[c, 2, 2] * awz + u[2]
+        plx, ply, plz, pnx, pny, pnz = _inertia_times(m, sx, sy, sz, J[c], vx, vy, vz, wx, wy, wz)
+        flx, fly, flz, fnx, fny, fnz = _inertia_times(m, sx, sy, sz, J[c], alx, aly, alz, awx, awy, awz)
         # v x* p = [w x p_l; w x p_n + v x p_l]
         t1 = _cross(wx, wy, wz, plx, ply, plz)
         t2 = _cross(wx, wy, wz, pnx, pny, pnz)
