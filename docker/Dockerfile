@@ -43,6 +43,10 @@ COPY design ./design
 RUN source /opt/ros/jazzy/setup.bash \
  && /opt/venv/bin/colcon build --cmake-args -DPython3_EXECUTABLE=/opt/venv/bin/python3 \
  && rm -rf build log
+# Compile the numba run-time kernels into the installed packages' __pycache__ (design/NOTES.md N26),
+# so that the nodes of `ros2 launch` load them instead of each compiling them at start-up.
+RUN source /opt/ros/jazzy/setup.bash && . /ws/install/local_setup.sh \
+ && /opt/venv/bin/python -c "from hybrid_team_control.design.follower_kernels import warm_up; warm_up()"
 
 ENV RMW_IMPLEMENTATION=rmw_cyclonedds_cpp
 # Sources ROS and the overlay (local_setup.sh is always written by colcon-core), then runs CMD.
