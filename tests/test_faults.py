@@ -100,7 +100,11 @@ def test_per_team_simulators_agree_with_one_simulator(tmp_path):
 
 
 def test_killed_follower_controller_misses_are_counted_and_a_restart_rejoins(tmp_path):
-    scen = _scenario(tmp_path, duration=8.0, lockstep={"timeout": 0.1})
+    # while the controller is down every step waits `timeout` for its command, then holds the last
+    # torque: 0.5 s keeps the open-loop stretch to a few steps even if the restart takes seconds of
+    # wall time on a loaded machine (with 0.1 s, 3 s of restart are 0.3 s of held torque: the
+    # walking biped falls, as it would)
+    scen = _scenario(tmp_path, duration=8.0, lockstep={"timeout": 0.5})
     bag = tmp_path / "kill.mcap"
     L, th, out = _start(tmp_path, scen, bag)
     _kill_and_restart(L, "agent_controller_team1_follower1", at_sim_time=1.6, down_s=0.5)
