@@ -109,6 +109,25 @@ def test_a_diverging_plant_is_frozen_and_reported_not_crashing(tmp_path):
     assert np.all(np.isfinite(sim.X["team1/follower1"])) and sim.k == 20
 
 
+def test_a_plant_leaving_the_divergence_bound_is_frozen_inside_it(tmp_path):
+    """A state that grows without becoming non-finite (a fallen biped under a held torque) is
+    frozen at its last state inside plant.divergence_bound, with the reason."""
+    sc = _scenario(tmp_path, disturbance={"variance": 0.0, "steps": []}, plant={"divergence_bound": 50.0})
+    sim = PlantSimulator(sc, ["team1/leader"])
+    sim.set_command("team1/leader", np.array([40.0, 40.0]))        # accelerates without bound
+    n = 0
+    while "team1/leader" not in sim.failed and n < 5000:
+        sim.advance(sim.exogenous())
+        n += 1
+    assert "diverged" in sim.failed["team1/leader"] and "divergence_bound 50" in sim.failed["team1/leader"]
+    X = sim.X["team1/leader"].copy()
+    assert 0.0 < np.abs(X).max() <= 50.0
+    sim.advance(sim.exogenous())
+    assert np.array_equal(sim.X["team1/leader"], X)                # frozen
+    with pytest.raises(ValueError, match="plant.divergence_bound"):
+        _scenario(tmp_path, plant={"divergence_bound": -1.0})
+
+
 def test_biped_fast_path_is_the_rk4_loop_over_the_flow(tmp_path):
     """advance integrates the bipeds by one compiled call per period (Biped.rk4_step); it must be
     the RK4 loop over Biped.dynamics with the held torque and exogenous term (leaders unchanged)."""

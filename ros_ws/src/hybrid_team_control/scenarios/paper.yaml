@@ -13,7 +13,9 @@ rates:
   reference_lookahead: 20     # leader_reference publishes 20 steps ahead of /clock (N24)
 lockstep: {mode: lockstep, timeout: 2.0, start_timeout: 120.0}
 gains: {dir: design/gains, kind: hinf}
-plant: {model_mismatch: true}   # the true plant: +-10 % masses/inertias, viscous friction
+plant:
+  model_mismatch: true        # the true plant: +-10 % masses/inertias, viscous friction
+  divergence_bound: 1.0e4     # a state entry beyond it: the agent has diverged, frozen and reported (N25)
 disturbance:
   variance: 0.1               # Gaussian, zero mean (Section VI)
   channels: velocity          # the velocity rows of (25)/(26) (N23)

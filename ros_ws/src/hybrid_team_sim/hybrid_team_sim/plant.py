@@ -48,6 +48,9 @@ class PlantSimulator:
         self.dt = scenario.control_period
         self.h = float(cfg["rates"]["integration_step"])
         self.substeps = int(round(self.dt / self.h))
+        # a state entry beyond this (m, rad, m/s, rad/s) means the agent has diverged: it is frozen
+        # at its last state inside the range and reported, instead of integrating towards overflow
+        self.bound = float(cfg["plant"]["divergence_bound"])
         self.k = 0
         self.failed = {}                      # agent id -> reason (state frozen)
         d = cfg["disturbance"]
@@ -126,6 +129,10 @@ class PlantSimulator:
                             x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
                     if not np.all(np.isfinite(x)):
                         raise FloatingPointError("state became non-finite")
+                peak = float(np.abs(x).max())
+                if peak > self.bound:
+                    raise FloatingPointError(f"diverged: |X| = {peak:.3g} > plant.divergence_bound "
+                                             f"{self.bound:g}; frozen at its last state")
             except (ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
                 self.failed[aid] = f"t={self.t:.3f}: {exc}"
                 continue

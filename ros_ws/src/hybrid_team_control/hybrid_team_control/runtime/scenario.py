@@ -26,7 +26,7 @@ DEFAULTS = {
     "name": "scenario", "seed": 0,
     "rates": {"control": 100.0, "integration_step": 0.005, "reference_lookahead": 20},
     "lockstep": {"mode": "lockstep", "timeout": 1.0, "start_timeout": 60.0},
-    "plant": {"model_mismatch": True},
+    "plant": {"model_mismatch": True, "divergence_bound": 1.0e4},
     "disturbance": {"variance": 0.0, "channels": "velocity", "steps": []},
     "coupling": {"gain": 0.0, "channels": "velocity"},
     "initial_error": {"leader": [0.0] * 6, "follower": [0.0] * 3, "per_agent": {}},
@@ -219,6 +219,7 @@ def _build(path: Path, text: str, cfg: dict) -> Scenario:
             raise ScenarioError(f"{w}: seed: expected an integer >= 0, got {cfg['seed']!r}")
         if not isinstance(cfg["plant"]["model_mismatch"], bool):
             raise ScenarioError(f"{w}: plant.model_mismatch: expected true or false")
+        positive_scalar(f"{w}: plant.divergence_bound", cfg["plant"]["divergence_bound"])
         dist = cfg["disturbance"]
         positive_scalar(f"{w}: disturbance.variance", dist["variance"], allow_zero=True)
         for sect in ("disturbance", "coupling"):
