@@ -178,7 +178,10 @@ class ReferenceModel:
 
     def step(self, X_r, r, dt) -> np.ndarray:
         """Exact zero-order-hold step of (27)/(28) over dt with r held constant."""
-        dt = round(positive_scalar("dt", dt), 12)        # k dt - (k-1) dt jitters in the last bits
+        if type(dt) is float and dt > 0.0:
+            dt = round(dt, 12)                           # k dt - (k-1) dt jitters in the last bits
+        else:
+            dt = round(positive_scalar("dt", dt), 12)
         ab = self._zoh.get(dt)
         if ab is None:
             n, m = self.n, self.m

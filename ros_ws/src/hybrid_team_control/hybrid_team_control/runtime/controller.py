@@ -31,6 +31,9 @@ class BadInput(ValueError):
 
 
 def finite_vector(name: str, value, size: int) -> np.ndarray:
+    if (type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (size,)
+            and math.isfinite(value @ value)):
+        return value                       # decoded messages: the common case, checked in one product
     a = np.asarray(value, dtype=np.float64)
     if a.shape != (size,):
         raise BadInput(f"{name}: expected {size} values, got {a.size}")
