@@ -120,3 +120,37 @@ def test_malformed_inputs_are_dropped_counted_and_the_node_keeps_running(tmp_pat
     diag = _read(bag)[f"/{aid}/diagnostics"]
     assert diag[-1].dropped_inputs >= 2                         # both counted
     assert diag[-1].step >= 399                                 # and it kept controlling
+
+
+def test_controllers_keep_the_last_reference_through_a_broadcast_gap():
+    """In one process (same classes as the nodes): no reference sample for 2.6 s. Every controller
+    keeps stepping on the newest sample it has (counted as stale), so no biped is left open-loop
+    on a held torque; the buffer never prunes that last sample away."""
+    from hybrid_team_control.runtime.controller import AgentController, ReferenceBuffer, ReferenceSample
+    from hybrid_team_control.runtime.leader_reference import LeaderReference
+    from hybrid_team_control.runtime.scenario import load_scenario
+    from hybrid_team_sim.plant import PlantSimulator
+
+    buf = ReferenceBuffer()
+    for k in range(3):
+        buf.add(ReferenceSample(0.01 * k, np.zeros(9), np.zeros(9)))
+    buf.prune_before(1.0)
+    assert len(buf) == 1 and buf.latest_before(1.0).t == pytest.approx(0.02)
+
+    sc = load_scenario(SMALL, check_gain_files=False)
+    sim = PlantSimulator(sc)
+    ref = LeaderReference(sc.plan(), sc.control_period, 20, sc.n_steps)
+    ctrl = {a.agent_id: AgentController.create(a.agent_id, a.role, a.gains[sc.gain_kind], sc.control_period)
+            for a in sc.agents}
+    gap = range(140, 400)
+    for k in range(600):
+        t, r01, offs = ref.sample(k)
+        for aid, c in ctrl.items():
+            if k not in gap:
+                c.on_reference(t, r01, offs)
+            out = c.step(k, t, sim.X[aid], allow_stale=True)
+            assert out is not None, (aid, k)
+            sim.set_command(aid, out.torque)
+        sim.advance(sim.exogenous())
+    assert sim.failed == {}
+    assert all(c.stale_steps == len(gap) for c in ctrl.values())

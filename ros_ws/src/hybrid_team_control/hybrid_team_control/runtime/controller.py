@@ -79,7 +79,12 @@ class ReferenceBuffer:
         return best
 
     def prune_before(self, t: float) -> None:
-        for k in [k for k in self._by_t if k < t - 1e-9]:
+        """Drop the samples before t, except the newest of them: the one a controller falls back
+        on (stale) while the broadcast is interrupted."""
+        old = [k for k in self._by_t if k < t - 1e-9]
+        if old:
+            old.remove(max(old))
+        for k in old:
             del self._by_t[k]
 
 
