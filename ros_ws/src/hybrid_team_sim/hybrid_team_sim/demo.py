@@ -12,6 +12,8 @@ from pathlib import Path
 
 from hybrid_team_control.runtime.scenario import ScenarioError, load_scenario
 
+from .launcher import exit_codes
+
 DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "hybrid_team_control" / "scenarios" / "paper.yaml"
 
 
@@ -66,9 +68,9 @@ def run_demo(out_dir, controller: str = "both", duration: float | None = None, s
     return results
 
 
+@exit_codes("hybrid-team demo")
 def main(argv=None) -> int:
     import argparse
-    import sys
     ap = argparse.ArgumentParser(prog="hybrid-team demo", description=__doc__.splitlines()[0])
     ap.add_argument("--controller", choices=("hinf", "h2", "both"), default="both")
     ap.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's 170 s)")
@@ -76,12 +78,5 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="out/demo", help="output directory [out/demo]")
     ap.add_argument("--domain-id", type=int, default=None)
     a = ap.parse_args(argv)
-    try:
-        run_demo(a.out, a.controller, a.duration, a.scenario, a.domain_id)
-    except ScenarioError as exc:
-        print(f"hybrid-team demo: error: {exc}", file=sys.stderr)
-        return 2
-    except RuntimeError as exc:
-        print(f"hybrid-team demo: error: {exc}", file=sys.stderr)
-        return 1
+    run_demo(a.out, a.controller, a.duration, a.scenario, a.domain_id)
     return 0

@@ -9,6 +9,7 @@ every process is stopped with SIGINT, then SIGKILL after a grace period.
 """
 from __future__ import annotations
 
+import functools
 import json
 import os
 import random
@@ -205,6 +206,25 @@ def launch(scenario_file, record=None, gain_kind=None, duration=None, out_dir=No
     return res
 
 
+def exit_codes(prog: str):
+    """Decorator for a command's main: a refused scenario exits 2, a failed run 1, each with one
+    line `<prog>: error: <reason>` on stderr (shared by `hybrid-team launch` and `demo`)."""
+    def wrap(main):
+        @functools.wraps(main)
+        def run(*args, **kwargs) -> int:
+            try:
+                return main(*args, **kwargs)
+            except ScenarioError as exc:
+                print(f"{prog}: error: {exc}", file=sys.stderr)
+                return 2
+            except RuntimeError as exc:
+                print(f"{prog}: error: {exc}", file=sys.stderr)
+                return 1
+        return run
+    return wrap
+
+
+@exit_codes("hybrid-team launch")
 def main(argv=None) -> int:
     import argparse
     ap = argparse.ArgumentParser(prog="hybrid-team launch", description=__doc__.splitlines()[0])
@@ -216,14 +236,7 @@ def main(argv=None) -> int:
     ap.add_argument("--localhost", action=argparse.BooleanOptionalAction, default=None,
                     help="restrict DDS discovery to this host (default: yes, unless ROS_* / CYCLONEDDS_URI say otherwise)")
     a = ap.parse_args(argv)
-    try:
-        res = launch(a.scenario, a.record, a.gains, a.duration, domain_id=a.domain_id, localhost=a.localhost)
-    except ScenarioError as exc:
-        print(f"hybrid-team launch: error: {exc}", file=sys.stderr)
-        return 2
-    except RuntimeError as exc:
-        print(f"hybrid-team launch: error: {exc}", file=sys.stderr)
-        return 1
+    res = launch(a.scenario, a.record, a.gains, a.duration, domain_id=a.domain_id, localhost=a.localhost)
     s = res["summary"] or {}
     print(f"launch: done: {s.get('steps', 0)} steps, real-time factor {s.get('real_time_factor', 0):.2f}, "
           f"misses {sum((s.get('misses') or {}).values())}, died {res['died'] or 'none'}"

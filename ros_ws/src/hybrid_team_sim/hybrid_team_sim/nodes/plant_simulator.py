@@ -194,9 +194,7 @@ def main(argv=None) -> int:
         ids = [a.strip() for a in str(agents).split(",")] if agents else None
         sim = PlantSimulator(sc, ids)
         readers = args.expected_readers or int(node.get_parameter("expected_readers", 1))
-        host = SimulatorHost(node, sim, readers)
-        from hybrid_team_control.design.follower_kernels import warm_up
-        warm_up()           # the biped kernels compiled (or loaded from numba's cache) before READY
+        host = SimulatorHost(node, sim, readers)     # PlantSimulator has loaded its kernels
     except (ScenarioError, ValueError) as exc:
         print(f"plant_simulator: error: {exc}", file=sys.stderr)
         node.destroy()

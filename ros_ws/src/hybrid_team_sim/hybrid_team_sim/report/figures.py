@@ -236,22 +236,20 @@ def _tracking(ax, t, y, tr, yr, name, unit, angle=False):
 
 
 def _leader_or_skip(run, team):
-    team = focus_team(run) if team is None else team
-    a = _agent(run, team, 0)
-    if a is None:
-        raise FigureSkipped(f"no leader in team {team}")
-    if _planar(a) is None:
-        raise FigureSkipped(f"{a.agent_id}: no recorded states")
-    if _ref(a) is None:
-        raise FigureSkipped(f"{a.agent_id}: no recorded reference_state (diagnostics)")
-    return a
+    return _tracked_or_skip(run, team, 0)
 
 
 def _follower_or_skip(run, team, follower):
+    return _tracked_or_skip(run, team, follower)
+
+
+def _tracked_or_skip(run, team, index):
+    """Agent `index` (0 = leader) of `team` (None: the focus team), with recorded states and
+    reference states, or FigureSkipped saying what is missing."""
     team = focus_team(run) if team is None else team
-    a = _agent(run, team, follower)
+    a = _agent(run, team, index)
     if a is None:
-        raise FigureSkipped(f"no follower {follower} in team {team}")
+        raise FigureSkipped(f"no leader in team {team}" if index == 0 else f"no follower {index} in team {team}")
     if _planar(a) is None:
         raise FigureSkipped(f"{a.agent_id}: no recorded states")
     if _ref(a) is None:
