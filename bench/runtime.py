@@ -8,6 +8,7 @@ p99, distributed lock-step >= 1x real time.
 
     .venv/bin/python bench/runtime.py [--duration 10] [--scenario FILE] [--agents-per-process N]
                                       [--simulators single|per_team]
+                                      [--topics per_agent per_team]
 """
 import argparse
 import os
@@ -29,6 +30,8 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=10.0, help="simulated seconds [10]")
     ap.add_argument("--scenario", default=str(PAPER))
     ap.add_argument("--agents-per-process", type=int, default=1)
+    ap.add_argument("--topics", choices=("per_agent", "per_team"), nargs="+", default=["per_agent", "per_team"],
+                    help="processes.topics, each run in turn [per_agent per_team] (N27)")
     ap.add_argument("--simulators", choices=("single", "per_team"), default=None,
                     help="override the scenario's processes.simulators")
     a = ap.parse_args(argv)
@@ -44,36 +47,39 @@ def main(argv=None) -> int:
         cfg["processes"]["simulators"] = a.simulators
     cfg["gains"]["dir"] = str((ROOT / cfg["gains"]["dir"]).resolve())
     tmp = Path(tempfile.mkdtemp(prefix="bench-runtime-"))
-    scen = tmp / "scenario.yaml"
-    scen.write_text(yaml.safe_dump(cfg, sort_keys=False))
-    sc = load_scenario(scen)
-    print(f"scenario {sc.name}: {len(sc.agents)} agents, {a.duration:g} s at {1 / sc.control_period:g} Hz, "
-          f"{a.agents_per_process} agent(s) per controller process, simulators "
-          f"{sc.cfg['processes']['simulators']}; load average {os.getloadavg()[0]:.1f}")
-    bag = tmp / "run.mcap"
-    t0 = time.perf_counter()
-    res = launch(scen, record=str(bag), domain_id=random.randint(100, 200), localhost=True, log=lambda m: None)
-    wall = time.perf_counter() - t0
-    s = res["summary"]
-    run = load_run(bag)
-    comp = {"leader": [], "follower": []}
-    cpu = {"leader": [], "follower": []}
-    for ag in run.agents.values():
-        comp[ag.role].extend(ag.compute_time_us.tolist())
-        cpu[ag.role].extend(ag.compute_cpu_us.tolist())
-    print("\n== distributed (separate processes, Cyclone DDS, lock-step) ==")
-    print(f"  real-time factor            {s['real_time_factor']:.2f}  ({s['steps']} steps in {s['wall_s']:.1f} s; "
-          f"launch incl. start-up {wall:.1f} s)")
-    print(f"  state->command round trip   median {s['round_trip_us']['median']:.0f} us, "
-          f"p99 {s['round_trip_us']['p99']:.0f} us  (n = {s['round_trip_us']['n']})")
-    ph = s.get("step_phase_us") or {}
-    if ph:
-        print("  simulator step, mean us     " + ", ".join(f"{k.replace('_', ' ')} {v:.0f}" for k, v in ph.items()))
-    for role, v in comp.items():
-        if v:
-            print(f"  controller step ({role:8s})  median {np.median(v):.0f} us, p99 {np.percentile(v, 99):.0f} us wall; "
-                  f"CPU median {np.median(cpu[role]):.0f} us")
-    print(f"  misses {sum(s['misses'].values())}, died {res['died'] or 'none'}")
+    dist = {}
+    for topics in a.topics:
+        cfg["processes"]["topics"] = topics
+        scen = tmp / f"scenario_{topics}.yaml"
+        scen.write_text(yaml.safe_dump(cfg, sort_keys=False))
+        sc = load_scenario(scen)
+        print(f"scenario {sc.name}: {len(sc.agents)} agents, {a.duration:g} s at {1 / sc.control_period:g} Hz, "
+              f"{a.agents_per_process} agent(s) per controller process, simulators "
+              f"{sc.cfg['processes']['simulators']}, topics {topics}; load average {os.getloadavg()[0]:.1f}")
+        bag = tmp / f"run_{topics}.mcap"
+        t0 = time.perf_counter()
+        res = launch(scen, record=str(bag), domain_id=random.randint(100, 200), localhost=True, log=lambda m: None)
+        wall = time.perf_counter() - t0
+        s = dist[topics] = res["summary"]
+        run = load_run(bag)
+        comp = {"leader": [], "follower": []}
+        cpu = {"leader": [], "follower": []}
+        for ag in run.agents.values():
+            comp[ag.role].extend(ag.compute_time_us.tolist())
+            cpu[ag.role].extend(ag.compute_cpu_us.tolist())
+        print(f"\n== distributed (separate processes, Cyclone DDS, lock-step), processes.topics: {topics} ==")
+        print(f"  real-time factor            {s['real_time_factor']:.2f}  ({s['steps']} steps in {s['wall_s']:.1f} s; "
+              f"launch incl. start-up {wall:.1f} s)")
+        print(f"  state->command round trip   median {s['round_trip_us']['median']:.0f} us, "
+              f"p99 {s['round_trip_us']['p99']:.0f} us  (n = {s['round_trip_us']['n']})")
+        ph = s.get("step_phase_us") or {}
+        if ph:
+            print("  simulator step, mean us     " + ", ".join(f"{k.replace('_', ' ')} {v:.0f}" for k, v in ph.items()))
+        for role, v in comp.items():
+            if v:
+                print(f"  controller step ({role:8s})  median {np.median(v):.0f} us, p99 {np.percentile(v, 99):.0f} us wall; "
+                      f"CPU median {np.median(cpu[role]):.0f} us")
+        print(f"  misses {sum(s['misses'].values())}, died {res['died'] or 'none'}\n")
     ip = run_inprocess(sc, sc.n_steps)
     ipc = {"leader": [], "follower": []}
     ipcpu = {"leader": [], "follower": []}
@@ -85,7 +91,8 @@ def main(argv=None) -> int:
     for role, v in ipc.items():
         if v:
             print(f"  controller step ({role:8s})  median {np.median(v):.0f} us wall; CPU median {np.median(ipcpu[role]):.0f} us")
-    print(f"\nratio distributed / in-process real-time factor: {s['real_time_factor'] / ip['real_time_factor']:.2f}")
+    for topics, s in dist.items():
+        print(f"\nratio distributed ({topics}) / in-process real-time factor: {s['real_time_factor'] / ip['real_time_factor']:.2f}")
     print("targets: follower step <= 50 us median (CPU time of the step; wall time adds preemption); round trip <= 1000 us p99; distributed RTF >= 1")
     return 0
 

@@ -64,6 +64,20 @@ class PlantSimulator:
         # coupling partners among all agents of the scenario (some may live in another simulator)
         self.partners = {a.agent_id: [o.agent_id for o in scenario.agents if coupled_with(a, o)] for a in self.agents}
         self.external = {}                    # states of partners simulated elsewhere (per-team split)
+        here = set(self.X)
+        # per role: every agent a local agent couples with, in a fixed order, and each local agent's
+        # partners as row indices into it (in partner order)
+        self._role = {o.agent_id: o.role for o in scenario.agents}
+        self._universe = {}
+        for a in self.agents:
+            for p in self.partners[a.agent_id]:
+                u = self._universe.setdefault(a.role, [])
+                if p not in u:
+                    u.append(p)
+        self._partner_idx = {a.agent_id: np.array([self._universe[a.role].index(p) for p in self.partners[a.agent_id]],
+                                                  dtype=np.intp) for a in self.agents}
+        self.shared = sorted({a.agent_id for a in self.agents for o in scenario.agents
+                              if o.agent_id not in here and coupled_with(o, a)})
         if any(a.role == "follower" for a in self.agents):
             biped_kernels.warm_up()           # compile / load the RK4 kernel now, not in the first step
 
@@ -76,6 +90,10 @@ class PlantSimulator:
         mine = set(self.X)
         return sorted({p for ps in self.partners.values() for p in ps if p not in mine})
 
+    def needed_elsewhere(self) -> list:
+        """Agents simulated here that are coupling partners of agents simulated elsewhere."""
+        return self.shared
+
     def set_command(self, agent_id: str, U) -> None:
         self.U[agent_id] = np.asarray(U, float)
 
@@ -86,6 +104,7 @@ class PlantSimulator:
         """agent id -> (disturbance v, coupling term) for the step starting at t_k (drawn once)."""
         t = self.t
         load = sum(v for a, b, v in self.steps if a <= t < b)
+        stacked = self._stack_partners() if self.gain else None
         out = {}
         for a in self.agents:
             n = STATE_SIZE[a.role]
@@ -96,13 +115,39 @@ class PlantSimulator:
             c = np.zeros(n)
             if self.gain and self.partners[a.agent_id]:
                 cc = self.coup_ch[a.role]
-                X = self.X[a.agent_id]
-                known = [p for p in self.partners[a.agent_id] if p in self.X or p in self.external]
-                if known:                      # a partner simulated elsewhere and not heard of yet: skipped
-                    total = sum(self.state_of(p)[cc] for p in known)
-                    c[cc] = self.gain * X[cc] * total
+                rows = self._partner_rows(a.agent_id, stacked)
+                if rows is not None:           # a partner simulated elsewhere and not heard of yet: skipped
+                    # the rows summed in partner order, as sum() over the partners would (bit-identical
+                    # to the unsplit simulator's term)
+                    c[cc] = self.gain * self.X[a.agent_id][cc] * stacked[a.role][0][rows].sum(axis=0)
             out[a.agent_id] = (v, c)
         return out
+
+    def _stack_partners(self) -> dict:
+        """role -> (coupling-channel rows of every coupling partner of that role, known mask):
+        one array per step instead of a Python sum over partner slices per agent."""
+        out = {}
+        for role, ids in self._universe.items():
+            cc = self.coup_ch[role]
+            M = np.zeros((len(ids), len(range(*cc.indices(STATE_SIZE[role])))))
+            known = np.zeros(len(ids), bool)
+            for i, p in enumerate(ids):
+                x = self.X.get(p)
+                if x is None:
+                    x = self.external.get(p)
+                if x is not None:
+                    M[i] = x[cc]
+                    known[i] = True
+            out[role] = (M, known)
+        return out
+
+    def _partner_rows(self, agent_id: str, stacked: dict):
+        role = self._role[agent_id]
+        idx = self._partner_idx[agent_id]
+        known = stacked[role][1][idx]
+        if known.all():
+            return idx
+        return idx[known] if known.any() else None
 
     def advance(self, exo: dict) -> None:
         """Integrate every plant over [t_k, t_k+1) with the held torques and exogenous terms."""

@@ -2,7 +2,8 @@
 in one process with --agents a,b,c). Thin shell around runtime.controller.AgentController.
 
 Subscribes /<agent>/state and /formation/reference; publishes /<agent>/command and
-/<agent>/diagnostics. Parameters: scenario (file), agent_id or agents (comma list), gain_kind.
+/<agent>/diagnostics (processes.topics: per_team — /team<i>/states, /team<i>/commands and
+/team<i>/diagnostics, one array per team and step; NOTES N27). Parameters: scenario (file), agent_id or agents (comma list), gain_kind.
 """
 from __future__ import annotations
 
@@ -13,37 +14,39 @@ import time
 
 import numpy as np
 
+from ..runtime.agent_topics import Inbox, Outbox
 from ..runtime.controller import AgentController
-from ..runtime.messages import (REFERENCE_QOS, T_COMMAND, T_DIAG, T_REF, T_STATE, Factory, finite_time, vec)
+from ..runtime.messages import REFERENCE_QOS, T_REF, Factory, finite_time, vec
 from ..runtime.scenario import ScenarioError, node_scenario
 from ..transport import qos
 from ..transport.node import create_node
 
 
 class ControllerHost:
-    """The agent controllers of one process and their topics."""
+    """The agent controllers of one process and their topics (per agent or per team, N27)."""
 
-    def __init__(self, node, scenario, agent_ids, gain_kind, pending_timeout):
+    def __init__(self, node, scenario, agent_ids, gain_kind, pending_timeout, diagnostics_readers: int = 0):
         self.node, self.f = node, Factory(node)
         self.pending_timeout = pending_timeout
+        self.diagnostics_readers = diagnostics_readers     # e.g. the launched recorder: matched before READY
         self.failures = 0
         self.last_torque = {}          # agent -> last torque published (held when a step fails)
         self.diag_queue = []           # diagnostics of the steps done, published after the commands
-        self.ctrl, self.pub_cmd, self.pub_diag, self.subs, self.pending = {}, {}, {}, [], {}
+        self.ctrl, self.pending = {}, {}
         for aid in agent_ids:
             spec = scenario.agent(aid)
-            c = AgentController.create(aid, spec.role, spec.gains[gain_kind], scenario.control_period,
-                                       reference_rate=10.0)
-            self.ctrl[aid] = c
-            self.pub_cmd[aid] = node.create_publisher(T_COMMAND, f"/{aid}/command", qos.STATE)
-            self.pub_diag[aid] = node.create_publisher(T_DIAG, f"/{aid}/diagnostics", qos.STATE)
-            self.subs.append(node.create_subscription(T_STATE, f"/{aid}/state",
-                                                      lambda m, a=aid: self.on_state(a, m), qos.STATE))
+            self.ctrl[aid] = AgentController.create(aid, spec.role, spec.gains[gain_kind], scenario.control_period,
+                                                    reference_rate=10.0)
+        per_team = scenario.per_team_topics
+        self.cmd_out = Outbox(node, "command", agent_ids, per_team, qos.STATE)
+        self.diag_out = Outbox(node, "diagnostics", agent_ids, per_team, qos.STATE)
+        self.state_in = Inbox(node, "state", agent_ids, per_team, qos.STATE, self.on_state,
+                              after_batch=lambda: self.retry(False))
         self.ref_sub = node.create_subscription(T_REF, "/formation/reference", self.on_reference, REFERENCE_QOS)
 
     def matched(self) -> bool:
-        return (self.ref_sub.matched_count() >= 1 and all(s.matched_count() >= 1 for s in self.subs)
-                and all(p.matched_count() >= 1 for p in self.pub_cmd.values()))
+        return (self.ref_sub.matched_count() >= 1 and self.state_in.matched() and self.cmd_out.matched(1)
+                and self.diag_out.matched(self.diagnostics_readers))
 
     def on_reference(self, msg) -> None:
         try:
@@ -70,8 +73,7 @@ class ControllerHost:
         X = c.validate_state(msg.state)
         if X is None:
             return
-        self.pending[aid] = (int(msg.step), t, X, time.monotonic())
-        self.retry(False)
+        self.pending[aid] = (int(msg.step), t, X, time.monotonic())     # computed in retry (after_batch)
 
     def retry(self, force: bool) -> None:
         now = time.monotonic()
@@ -91,34 +93,35 @@ class ControllerHost:
                 out = None
                 late = True
                 if aid in self.last_torque:        # hold explicitly: the lock-step goes on
-                    c = self.ctrl[aid]
-                    h = self.f.header(t)
-                    self.pub_cmd[aid].publish(self.f.Command(header=h, agent_id=aid, step=step,
-                                                             torque=self.last_torque[aid]))
+                    self.cmd_out.put(aid, self.f.Command(header=self.f.header(t), agent_id=aid, step=step,
+                                                         torque=self.last_torque[aid]))
             if out is None and not late:
                 continue
             del self.pending[aid]
             if out is not None:
                 self.publish(aid, out)
+        self.cmd_out.flush()
 
     def publish(self, aid: str, out) -> None:
         """The command now (the lock-step waits for it); the diagnostics are queued until
         `flush_diagnostics`, so the other agents of this process get their commands first."""
         c = self.ctrl[aid]
         self.last_torque[aid] = out.torque.tolist()
-        self.pub_cmd[aid].publish(self.f.Command(header=self.f.header(out.t), agent_id=aid, step=out.step,
-                                                 torque=self.last_torque[aid]))
-        self.diag_queue.append((aid, out, c.dropped, c.lost, c.stale_steps))
+        self.cmd_out.put(aid, self.f.Command(header=self.f.header(out.t), agent_id=aid, step=out.step,
+                                             torque=self.last_torque[aid]))
+        if self.diag_out.subscribed(aid):         # built only when someone listens (N27)
+            self.diag_queue.append((aid, out, c.dropped, c.lost, c.stale_steps))
 
     def flush_diagnostics(self) -> None:
         f, queue, self.diag_queue = self.f, self.diag_queue, []
         for aid, out, dropped, lost, stale in queue:
-            self.pub_diag[aid].publish(f.Diag(
+            self.diag_out.put(aid, f.Diag(
                 header=f.header(out.t), agent_id=aid, step=out.step, tracking_error=out.tracking_error.tolist(),
                 position_error=out.position_error, reference_state=out.reference_state.tolist(),
                 error_state=out.error_state.tolist(), feedback=out.feedback.tolist(),
                 compute_time_us=out.compute_time_us, compute_cpu_us=out.compute_cpu_us,
                 dropped_inputs=dropped, lost_inputs=lost, missed_deadlines=stale))
+        self.diag_out.flush()
 
 
 def main(argv=None) -> int:
@@ -126,6 +129,8 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", help="scenario YAML (parameter 'scenario')")
     ap.add_argument("--agents", help="comma-separated agent ids (parameter 'agents' or 'agent_id')")
     ap.add_argument("--gain-kind", choices=("hinf", "h2"), help="override the scenario's gains.kind")
+    ap.add_argument("--diagnostics-readers", type=int, default=0,
+                    help="subscribers every diagnostics topic must have before READY (1: a launched recorder)")
     args, _ros = ap.parse_known_args(sys.argv[1:] if argv is None else argv)
     node = create_node("agent_controller", parameters={}, args=sys.argv if argv is None else ["x"] + list(argv))
     try:
@@ -135,7 +140,9 @@ def main(argv=None) -> int:
             raise ScenarioError("need agent_id or agents (--agents a,b or -p agent_id:=ID)")
         kind = args.gain_kind or node.get_parameter("gain_kind", None) or sc.gain_kind
         ids = [a.strip() for a in str(agents).split(",") if a.strip()]
-        host = ControllerHost(node, sc, ids, kind, pending_timeout=float(sc.cfg["lockstep"]["timeout"]) / 2)
+        readers = args.diagnostics_readers or int(node.get_parameter("diagnostics_readers", 0))
+        host = ControllerHost(node, sc, ids, kind, pending_timeout=float(sc.cfg["lockstep"]["timeout"]) / 2,
+                              diagnostics_readers=readers)
         if any(c.role == "follower" for c in host.ctrl.values()):
             from ..design.follower_kernels import warm_up
             warm_up()       # compiled before READY (a cold numba cache takes seconds), not in step 0

@@ -27,11 +27,32 @@ class NodeSpec:
         return MODULES[(self.package, self.executable)]
 
 
+def controller_groups(sc: Scenario) -> list:
+    """The agent ids of each controller process: `processes.agents_per_process` consecutive agents."""
+    n, ids = int(sc.cfg["processes"]["agents_per_process"]), sc.agent_ids
+    return [ids[s:s + n] for s in range(0, len(ids), n)]
+
+
+def state_readers(sc: Scenario, record: bool) -> str:
+    """--expected-readers of the simulator(s): the subscribers each state topic must have before
+    the start. Per agent: its controller (+ the recorder). Per team (N27): every controller
+    process hosting an agent of the team (+ the recorder), as 'team=count,...'."""
+    extra = 1 if record else 0
+    if not sc.per_team_topics:
+        return str(1 + extra)
+    team = {a.agent_id: a.team for a in sc.agents}
+    count = {i: extra for i in sc.teams}
+    for group in controller_groups(sc):
+        for i in {team[a] for a in group}:
+            count[i] += 1
+    return ",".join(f"{i}={c}" for i, c in count.items())
+
+
 def node_set(sc: Scenario, scenario_file: str, record: str | None = None, gain_kind: str | None = None,
              wait_for_start: bool = True) -> list:
     """Simulator(s) first, then recorder, leader_reference and the controllers
     (`processes.agents_per_process` agents per process; one per agent by default)."""
-    readers = ["--expected-readers", str(1 + (1 if record else 0))]
+    readers = ["--expected-readers", state_readers(sc, bool(record))] + (["--injected-readers", "1"] if record else [])
     go = ["--wait-for-start"] if wait_for_start else []
     out = []
     if sc.cfg["processes"]["simulators"] == "per_team":
@@ -43,20 +64,19 @@ def node_set(sc: Scenario, scenario_file: str, record: str | None = None, gain_k
         out.append(NodeSpec("plant_simulator", "hybrid_team_sim", "plant_simulator", "/",
                             ("--scenario", scenario_file, *go, *readers)))
     if record:
+        which = (("--teams", *map(str, sc.teams)) if sc.per_team_topics else ("--agents", *sc.agent_ids))
         out.append(NodeSpec("recorder", "hybrid_team_sim", "recorder", "/",
-                            ("--output", record, "--scenario", scenario_file, "--agents", *sc.agent_ids)))
+                            ("--output", record, "--scenario", scenario_file, *which)))
     out.append(NodeSpec("leader_reference", "hybrid_team_control", "leader_reference", "/",
                         ("--scenario", scenario_file)))
-    kind = ("--gain-kind", gain_kind) if gain_kind else ()
+    kind = (("--gain-kind", gain_kind) if gain_kind else ()) + (("--diagnostics-readers", "1") if record else ())
     n = int(sc.cfg["processes"]["agents_per_process"])
-    ids = sc.agent_ids
-    for s in range(0, len(ids), n):
-        group = ids[s:s + n]
+    for g, group in enumerate(controller_groups(sc)):
         if n == 1:
             a = sc.agent(group[0])
             name, ns = f"agent_controller_{a.node_name}", f"/team{a.team}"
         else:
-            name, ns = f"agent_controllers_{s // n}", "/"
+            name, ns = f"agent_controllers_{g}", "/"
         out.append(NodeSpec(name, "hybrid_team_control", "agent_controller", ns,
                             ("--scenario", scenario_file, "--agents", ",".join(group), *kind)))
     return out

@@ -30,7 +30,7 @@ DEFAULTS = {
     "disturbance": {"variance": 0.0, "channels": "velocity", "steps": []},
     "coupling": {"gain": 0.0, "channels": "velocity"},
     "initial_error": {"leader": [0.0] * 6, "follower": [0.0] * 3, "per_agent": {}},
-    "processes": {"agents_per_process": 1, "simulators": "single"},
+    "processes": {"agents_per_process": 1, "simulators": "single", "topics": "per_agent"},
     "recording": {"chunk_size": 262144},
     "links": {"drop": 0.0, "seed_offset": 1},   # lossy plant<->controller links (issue 5; N25)
 }
@@ -121,10 +121,28 @@ class Scenario:
         r = plan.follower_input(agent.team, agent.index, 0.0)
         return np.r_[load_biped().standing_posture, r[:3] + err, np.zeros(12)]
 
+    @property
+    def teams(self) -> list:
+        """The team indices i (1-based), sorted."""
+        return sorted({a.team for a in self.agents})
+
+    @property
+    def per_team_topics(self) -> bool:
+        """processes.topics: per_team — states, commands, diagnostics and injected terms batched
+        in one array message per team and step (N27)."""
+        return self.cfg["processes"]["topics"] == "per_team"
+
     def topics(self) -> list:
         """(topic, type) of every topic of the run (what the recorder records)."""
         out = [("/clock", "rosgraph_msgs/msg/Clock"),
                ("/formation/reference", "hybrid_team_msgs/msg/FormationReference")]
+        if self.per_team_topics:
+            for i in self.teams:
+                out += [(f"/team{i}/states", "hybrid_team_msgs/msg/AgentStateArray"),
+                        (f"/team{i}/injected", "hybrid_team_msgs/msg/InjectedTermsArray"),
+                        (f"/team{i}/commands", "hybrid_team_msgs/msg/AgentCommandArray"),
+                        (f"/team{i}/diagnostics", "hybrid_team_msgs/msg/ControllerDiagnosticsArray")]
+            return out
         for a in self.agents:
             out += [(f"/{a.agent_id}/state", "hybrid_team_msgs/msg/AgentState"),
                     (f"/{a.agent_id}/injected", "hybrid_team_msgs/msg/InjectedTerms"),
@@ -250,6 +268,8 @@ def _build(path: Path, text: str, cfg: dict) -> Scenario:
             raise ScenarioError(f"{w}: processes.agents_per_process: expected an integer >= 1, got {app!r}")
         if pr["simulators"] not in ("single", "per_team"):
             raise ScenarioError(f"{w}: processes.simulators: expected 'single' or 'per_team', got {pr['simulators']!r}")
+        if pr["topics"] not in ("per_agent", "per_team"):
+            raise ScenarioError(f"{w}: processes.topics: expected 'per_agent' or 'per_team', got {pr['topics']!r}")
         g = cfg["gains"]
         require_keys(g, ["dir", "kind"], f"{w}: gains")
         if g["kind"] not in ("hinf", "h2"):

@@ -5,6 +5,8 @@ Each step k: publish /clock t_k and every agent's /<agent>/state (step k); wait 
 /<agent>/command of step k (after `lockstep.timeout` the last command is held and the miss
 counted); publish /<agent>/injected; integrate to t_k+1. With --agents (per-team split), the
 states of coupled agents simulated elsewhere are taken from their published /state of step k.
+With processes.topics: per_team the same messages go as one array per team and step on
+/team<i>/states, /team<i>/commands and /team<i>/injected (NOTES N27).
 """
 from __future__ import annotations
 
@@ -17,7 +19,8 @@ import time
 
 import numpy as np
 
-from hybrid_team_control.runtime.messages import T_CLOCK, T_COMMAND, T_INJECTED, T_STATE, Factory, vec
+from hybrid_team_control.runtime.agent_topics import Inbox, Outbox
+from hybrid_team_control.runtime.messages import T_CLOCK, Factory, vec
 from hybrid_team_control.runtime.scenario import ScenarioError, node_scenario
 from hybrid_team_control.transport import qos
 from hybrid_team_control.transport.node import create_node
@@ -26,11 +29,14 @@ from ..plant import TORQUE_SIZE, PlantSimulator
 
 
 class SimulatorHost:
-    def __init__(self, node, sim: PlantSimulator, expected_readers: int = 1):
+    """`expected_readers`: subscribers each state topic needs before the start — an int, or with
+    per-team topics a dict team -> count (node_set.state_readers)."""
+
+    def __init__(self, node, sim: PlantSimulator, expected_readers=1, injected_readers: int = 0):
         self.node, self.sim, self.f = node, sim, Factory(node)
         self.expected_readers = expected_readers
+        self.injected_readers = injected_readers       # e.g. the launched recorder: matched before READY
         self.clock_pub = node.create_publisher(T_CLOCK, "/clock", qos.CLOCK_PUBLISHER)
-        self.pub_state, self.pub_inj, self.subs = {}, {}, []
         self.cmd = {}                  # agent -> (step, torque) of the current step
         self.torque_size = {a.agent_id: TORQUE_SIZE[a.role] for a in sim.agents}
         self.misses = {a.agent_id: 0 for a in sim.agents}
@@ -39,12 +45,10 @@ class SimulatorHost:
         self.t_published = {}          # agent -> wall time its state of this step was published
         self.rtt_us = []               # state publish -> command arrival, wall [us]
         self.phase_s = dict.fromkeys(("publish_states", "wait_commands", "publish_injected", "integrate"), 0.0)
-        for a in sim.agents:
-            aid = a.agent_id
-            self.pub_state[aid] = node.create_publisher(T_STATE, f"/{aid}/state", qos.STATE)
-            self.pub_inj[aid] = node.create_publisher(T_INJECTED, f"/{aid}/injected", qos.STATE)
-            self.subs.append(node.create_subscription(T_COMMAND, f"/{aid}/command",
-                                                      lambda m, x=aid: self.on_command(x, m), qos.STATE))
+        ids, per_team = [a.agent_id for a in sim.agents], sim.sc.per_team_topics
+        self.state_out = Outbox(node, "state", ids, per_team, qos.STATE)
+        self.inj_out = Outbox(node, "injected", ids, per_team, qos.STATE)
+        self.cmd_in = Inbox(node, "command", ids, per_team, qos.STATE, self.on_command)
         links = sim.sc.cfg["links"]
         self.drop_p = float(links["drop"])       # lossy links (issue 5, N25)
         self.link_rng = {a.agent_id: np.random.default_rng([int(sim.sc.cfg["seed"]), a.team, a.index,
@@ -53,12 +57,22 @@ class SimulatorHost:
         self.cut = set()               # agents whose state or command is lost this step
         self.ext = {}                  # external agent -> {step: X}
         self.ext_misses = 0
-        self.ext_subs = [node.create_subscription(T_STATE, f"/{e}/state", lambda m, x=e: self.on_external(x, m), qos.STATE)
-                         for e in sim.needs_external()]
+        # coupling across simulators (per-team split): the partners' states on their own per-agent
+        # topics even when the team's states are batched, so that a simulator receives the few
+        # states it needs, not every other team's whole array (N27)
+        ext, shared = sim.needs_external(), sim.needed_elsewhere()
+        self.ext_in = Inbox(node, "state", ext, False, qos.STATE, self.on_external) if ext else None
+        self.shared_out = Outbox(node, "state", shared, False, qos.STATE) if per_team and shared else None
+        self.shared_agents = [a for a in sim.agents if a.agent_id in shared]
+
+    @property
+    def foreign_commands(self) -> int:
+        """Elements of the team command arrays for agents not simulated here."""
+        return self.cmd_in.foreign
 
     def matched(self) -> bool:
-        return (all(s.matched_count() >= 1 for s in self.subs + self.ext_subs)
-                and all(p.matched_count() >= self.expected_readers for p in self.pub_state.values()))
+        return (self.cmd_in.matched() and (self.ext_in is None or self.ext_in.matched())
+                and self.state_out.matched(self.expected_readers) and self.inj_out.matched(self.injected_readers))
 
     def on_command(self, aid: str, msg) -> None:
         try:
@@ -91,13 +105,24 @@ class SimulatorHost:
     def publish_states(self) -> None:
         t, k, f = self.sim.t, self.sim.k, self.f
         self.clock_pub.publish(f.Clock(clock=f.time(t)))
+        out, sent = self.state_out, []
         for a in self.sim.agents:
             if a.agent_id in self.cut:
                 continue                # lost on the link
-            self.pub_state[a.agent_id].publish(f.State(
+            out.put(a.agent_id, f.State(
                 header=f.header(t), agent_id=a.agent_id, team=a.team, index=a.index,
                 role=0 if a.role == "leader" else 1, step=k, state=self.sim.X[a.agent_id].tolist()))
-            self.t_published[a.agent_id] = time.perf_counter()
+            self.t_published[a.agent_id] = time.perf_counter()     # per agent: published now
+            sent.append(a.agent_id)
+        if out.flush():                 # per team: published now
+            now = time.perf_counter()
+            for aid in sent:
+                self.t_published[aid] = now
+        if self.shared_out is not None:
+            for a in self.shared_agents:
+                self.shared_out.put(a.agent_id, f.State(
+                    header=f.header(t), agent_id=a.agent_id, team=a.team, index=a.index,
+                    role=0 if a.role == "leader" else 1, step=k, state=self.sim.X[a.agent_id].tolist()))
 
     def run_step(self, timeout: float, wall_deadline: float | None = None) -> None:
         """One step: states out, commands in (or held), exogenous terms, integration. Lock-step:
@@ -127,13 +152,16 @@ class SimulatorHost:
         while not complete() and time.monotonic() < deadline:
             if queue:                  # commands that are in first, then a few ground-truth messages
                 self.node.spin_once(0.0)
-                for pub, msg in queue[:3]:
-                    pub.publish(msg)
+                for aid, msg in queue[:3]:
+                    self.inj_out.put(aid, msg)
                 del queue[:3]
+                if not queue:
+                    self.inj_out.flush()
             else:
                 self.node.spin_once(min(0.05, max(0.0, deadline - time.monotonic())))
-        for pub, msg in queue:
-            pub.publish(msg)
+        for aid, msg in queue:
+            self.inj_out.put(aid, msg)
+        self.inj_out.flush()
         for a in sim.agents:
             if a.agent_id in self.cmd:
                 sim.set_command(a.agent_id, self.cmd[a.agent_id])
@@ -149,8 +177,9 @@ class SimulatorHost:
         t2 = time.perf_counter()
         if exo is None:                # per-team split: with the other teams' leader states of step k
             exo, queue = self.injected()
-            for pub, msg in queue:
-                pub.publish(msg)
+            for aid, msg in queue:
+                self.inj_out.put(aid, msg)
+            self.inj_out.flush()
         t3 = time.perf_counter()
         sim.advance(exo)
         ph = self.phase_s
@@ -163,10 +192,23 @@ class SimulatorHost:
         """The step's exogenous terms (drawn once) and their ground-truth messages to publish."""
         sim, f = self.sim, self.f
         exo, t = sim.exogenous(), sim.t
-        msgs = [(self.pub_inj[aid], f.Injected(header=f.header(t), agent_id=aid, step=sim.k,
-                                               disturbance=v.tolist(), coupling=c.tolist()))
-                for aid, (v, c) in exo.items()]
+        wanted = self.inj_out.subscribed           # built only when someone listens (N27)
+        msgs = [(aid, f.Injected(header=f.header(t), agent_id=aid, step=sim.k,
+                                 disturbance=v.tolist(), coupling=c.tolist()))
+                for aid, (v, c) in exo.items() if wanted(aid)]
         return exo, msgs
+
+
+def _readers(value):
+    """--expected-readers: 'N' -> N; 'i=N,j=M' -> {i: N, j: M}."""
+    text = str(value)
+    if "=" not in text:
+        return int(text)
+    out = {}
+    for part in text.split(","):
+        team, _, n = part.partition("=")
+        out[int(team)] = int(n)
+    return out
 
 
 def _wait_start_line(timeout: float) -> bool:
@@ -178,8 +220,11 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="plant_simulator", description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", help="scenario YAML (parameter 'scenario')")
     ap.add_argument("--agents", help="comma-separated agents to simulate here (default: all)")
-    ap.add_argument("--expected-readers", type=int, default=None,
-                    help="subscribers each /state must have before starting (controller + recorder)")
+    ap.add_argument("--expected-readers", default=None,
+                    help="subscribers each state topic must have before starting (controller + recorder): "
+                         "N, or per team 'i=N,...' (processes.topics: per_team)")
+    ap.add_argument("--injected-readers", type=int, default=0,
+                    help="subscribers every injected-terms topic must have before starting (1: a launched recorder)")
     ap.add_argument("--wait-for-start", action="store_true",
                     help="after matching, wait for a 'start' line on stdin (the launcher's go)")
     ap.add_argument("--summary", help="write the run summary JSON here")
@@ -193,8 +238,9 @@ def main(argv=None) -> int:
         agents = args.agents or node.get_parameter("agents", None)
         ids = [a.strip() for a in str(agents).split(",")] if agents else None
         sim = PlantSimulator(sc, ids)
-        readers = args.expected_readers or int(node.get_parameter("expected_readers", 1))
-        host = SimulatorHost(node, sim, readers)     # PlantSimulator has loaded its kernels
+        readers = _readers(args.expected_readers or node.get_parameter("expected_readers", 1))
+        inj = args.injected_readers or int(node.get_parameter("injected_readers", 0))
+        host = SimulatorHost(node, sim, readers, inj)     # PlantSimulator has loaded its kernels
     except (ScenarioError, ValueError) as exc:
         print(f"plant_simulator: error: {exc}", file=sys.stderr)
         node.destroy()
@@ -237,7 +283,8 @@ def main(argv=None) -> int:
     wall = time.perf_counter() - wall0
     summary = {"steps": sim.k, "t_end": sim.t, "wall_s": wall, "real_time_factor": sim.t / max(wall, 1e-9),
                "misses": host.misses, "dropped_commands": host.dropped, "link_drops": host.link_drops,
-               "external_state_misses": host.ext_misses, "failed": sim.failed,
+               "external_state_misses": host.ext_misses, "foreign_commands": host.foreign_commands,
+               "failed": sim.failed, "topics": sc.cfg["processes"]["topics"],
                "completed": sim.k >= n, "mode": ls["mode"],
                "step_phase_us": {k: 1e6 * v / max(sim.k, 1) for k, v in host.phase_s.items()},
                "round_trip_us": {"median": float(np.median(host.rtt_us)) if host.rtt_us else None,

@@ -1,14 +1,16 @@
 """recorder node (issue 4): subscribe to a run's topics and write them to MCAP (ROS 2 profile).
 
-    recorder --output run.mcap --agents team1/leader team1/follower1 [--topics /extra ...]
+    recorder --output run.mcap --agents team1/leader team1/follower1 [--teams 1 2] [--topics /extra ...]
              [--scenario scenario.yaml] [--duration S] [--chunk-size BYTES] [--compression zstd]
-    recorder --ros-args -p output:=run.mcap -p agents:="[team1/leader]"
+    recorder --ros-args -p output:=run.mcap -p agents:="[team1/leader]" -p teams:="[1, 2]"
 
 Topics: /clock, /formation/reference and, for every agent id, run_data.agent_topics (state,
-injected, command, diagnostics), plus any `--topics` (their types must be run topics, or given as
-`topic:pkg/msg/Type`).  The scenario file's text is stored as MCAP metadata
-hybrid_team/scenario_yaml; without --agents/--topics its agents are recorded, and its
-recording.chunk_size is used unless --chunk-size is given.  Stops cleanly on SIGINT/SIGTERM (or after --duration), writes the
+injected, command, diagnostics), for every team index of --teams the per-team topics
+(recording.recorder.team_topics: /team<i>/states, injected, commands, diagnostics), plus any
+`--topics` (their types must be run topics, or given as `topic:pkg/msg/Type`).  The scenario
+file's text is stored as MCAP metadata hybrid_team/scenario_yaml; without --agents/--teams/--topics
+its run topics are recorded (processes.topics: per_agent -> its agents' topics, per_team -> its
+teams' topics; `select_topics`), and its recording.chunk_size is used unless --chunk-size is given.  Stops cleanly on SIGINT/SIGTERM (or after --duration), writes the
 summary and footer, prints per-topic counts.  Exit status 0, or 1 when writing failed.
 """
 from __future__ import annotations
@@ -75,46 +77,75 @@ class _StopFlag:
         return bool(ext is not None and (ext.is_set() if hasattr(ext, "is_set") else ext()))
 
 
+def select_topics(agents=None, topics=None, teams=None, scenario=None, clock: bool = True,
+                  reference: bool = True) -> list:
+    """[(topic, type_name)] the recorder subscribes to: /clock and /formation/reference (unless
+    switched off), the per-agent topics of `agents`, the per-team topics of `teams`, the extra
+    `topics` specs ("topic" or "topic:pkg/msg/Type"). Without agents, teams and topics, the run
+    topics of `scenario` (a loaded Scenario or None): its teams' per-team topics when its
+    processes.topics is "per_team", else its agents' per-agent topics. Raises ValueError when
+    nothing beyond /clock and /formation/reference would be recorded."""
+    from ..recording.recorder import run_topics
+    if not agents and not teams and not topics and scenario is not None:
+        if scenario_topic_mode(scenario) == "per_team":
+            teams = sorted({a.team for a in scenario.agents})
+        else:
+            agents = list(scenario.agent_ids)
+    if not agents and not teams and not topics:
+        raise ValueError("nothing to record beyond /clock and /formation/reference; "
+                         "give --agents, --teams, --topics or --scenario")
+    specs = run_topics(agents or (), clock=clock, reference=reference,
+                       teams=[int(i) for i in teams or ()])
+    seen = {s[0] for s in specs}
+    for spec in topics or ():
+        t = _parse_topic(spec)
+        if t[0] not in seen:
+            specs.append(t)
+            seen.add(t[0])
+    return specs
+
+
+def scenario_topic_mode(scenario) -> str:
+    """processes.topics of a loaded scenario: "per_agent" (default) or "per_team"."""
+    cfg = getattr(scenario, "cfg", None) or {}
+    return (cfg.get("processes") or {}).get("topics", "per_agent") or "per_agent"
+
+
 def run_recorder(output, topics=None, agents=None, scenario=None, scenario_yaml=None,
                  clock: bool = True, reference: bool = True, duration: float | None = None,
                  chunk_size: int | None = None, compression: str | None = "default",
                  flush_interval: float | None = None, backend: str = "auto", node=None,
-                 stop=None, log=None, args=None) -> dict:
+                 stop=None, log=None, args=None, teams=None) -> dict:
     """Record until `stop` (callable / Event), SIGINT/SIGTERM (main thread only) or `duration`
     seconds. `topics`: extra "topic" or "topic:pkg/msg/Type" specs; `agents`: agent ids whose
-    run topics are recorded; `scenario`: YAML file (or `scenario_yaml` text) stored as metadata.
+    run topics are recorded; `teams`: team indices whose per-team topics are recorded;
+    `scenario`: YAML file (or `scenario_yaml` text) stored as metadata, and what is recorded
+    when none of agents / teams / topics is given (`select_topics`).
     Returns the Recorder summary (+ "ok", "error", "signal")."""
     from hybrid_team_control.transport import create_node, qos
 
     log = log or _print
     from ..recording.mcap_writer import (DEFAULT_CHUNK_SIZE, DEFAULT_COMPRESSION,
                                          DEFAULT_FLUSH_INTERVAL_S, BagWriter)
-    from ..recording.recorder import Recorder, run_topics
+    from ..recording.recorder import Recorder
 
-    if scenario is not None and (not agents and not topics or chunk_size is None):
+    explicit = bool(agents or teams or topics)
+    sc = None
+    if scenario is not None and (not explicit or chunk_size is None):
         try:
             from hybrid_team_control.runtime.scenario import load_scenario
             sc = load_scenario(scenario, check_gain_files=False)
         except ImportError:
             sc = None
         except ValueError as exc:
-            if not agents and not topics:
+            if not explicit:
                 raise
-            log(f"[recorder] warning: {exc}")            # agents given: record anyway
+            log(f"[recorder] warning: {exc}")            # topics given: record anyway
             sc = None
-        if sc is not None:
-            if not agents and not topics:
-                agents = sc.agent_ids
-            if chunk_size is None:
-                chunk_size = (sc.cfg.get("recording") or {}).get("chunk_size")
-    specs = run_topics(agents or (), clock=clock, reference=reference)
-    for spec in topics or ():
-        t = _parse_topic(spec)
-        if t[0] not in {s[0] for s in specs}:
-            specs.append(t)
-    if not agents and not topics:
-        raise ValueError("nothing to record beyond /clock and /formation/reference; "
-                         "give --agents, --topics or --scenario")
+        if sc is not None and chunk_size is None:
+            chunk_size = (sc.cfg.get("recording") or {}).get("chunk_size")
+    specs = select_topics(agents, topics, teams, None if explicit else sc, clock=clock,
+                          reference=reference)
     if scenario is not None and scenario_yaml is None:
         scenario_yaml = Path(scenario).read_text()
     out = Path(output)
@@ -186,6 +217,8 @@ def build_parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--output", "-o", help="MCAP file to write (parameter `output`)")
     p.add_argument("--agents", nargs="*", help="agent ids, e.g. team1/leader team1/follower1")
+    p.add_argument("--teams", nargs="*", type=int,
+                   help="team indices whose per-team topics are recorded, e.g. 1 2 (processes.topics: per_team)")
     p.add_argument("--topics", nargs="*", help="extra topics (topic or topic:pkg/msg/Type)")
     p.add_argument("--scenario", help="scenario YAML stored as metadata hybrid_team/scenario_yaml")
     p.add_argument("--no-clock", action="store_true", help="do not record /clock")
@@ -211,6 +244,7 @@ def main(argv=None) -> int:
     try:
         output = ns.output or node.get_parameter("output", None)
         agents = ns.agents if ns.agents is not None else _as_list(node.get_parameter("agents", None))
+        teams = ns.teams if ns.teams is not None else _as_list(node.get_parameter("teams", None))
         topics = ns.topics if ns.topics is not None else _as_list(node.get_parameter("topics", None))
         scenario = ns.scenario or node.get_parameter("scenario", None)
         if not output:
@@ -219,7 +253,7 @@ def main(argv=None) -> int:
         compression = "default" if ns.compression is None else (
             None if ns.compression == "none" else ns.compression)
         try:
-            summary = run_recorder(output, topics=topics, agents=agents, scenario=scenario,
+            summary = run_recorder(output, topics=topics, agents=agents, teams=teams, scenario=scenario,
                                    clock=not ns.no_clock, duration=ns.duration,
                                    chunk_size=ns.chunk_size, compression=compression,
                                    flush_interval=ns.flush_interval, node=node)

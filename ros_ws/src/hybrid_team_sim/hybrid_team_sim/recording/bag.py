@@ -22,6 +22,15 @@ Two decoders, chosen with `decoder=`:
 Both give the same results: messages in log-time order (ties: file order), a truncated file read up
 to its last complete chunk (chunks are CRC-checked, the torn tail dropped) and flagged `truncated`.
 
+Per-team topics (processes.topics: per_team; /team<i>/states, /team<i>/injected, /team<i>/commands,
+/team<i>/diagnostics with their array types): `load_run` explodes every array message, each element
+taken as if it had been recorded on /<element.agent_id>/<state|injected|command|diagnostics> with the
+array's log time (ties: file order, then position in the array), so a per-team recording gives the
+same agents as the equivalent per-agent one (message_counts still count the topics of the file).
+The fast decoder does it column-wise too: the messages of a team channel are grouped by layout
+(size and strings), each group of >= 2 read as columns (`_Columns`, per element position), the
+rest decoded message by message and the elements distributed.
+
 Message dicts (`iter_messages`): nested dicts; sequences of messages as lists; numeric/bool arrays as
 numpy arrays; strings as str; builtin_interfaces/Time as {"sec", "nanosec"}.
 """
@@ -37,6 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .recorder import TEAM_TOPIC_TYPES, team_topic_kind
 from .run_data import AgentSeries, RunData
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -869,26 +879,29 @@ class _Columns:
 
 
 class _ColTable:
-    """A channel decoded column-wise (see _Columns); `objects()` decodes it message by message."""
+    """A channel decoded column-wise (see _Columns); `objects()` decodes it message by message.
+    `prefix`: the fields are those of a nested message, e.g. ("states", 2): the third element of
+    every array message of a per-team channel."""
 
-    def __init__(self, cols: _Columns, decode_all):
-        self.cols, self.n, self._decode_all = cols, cols.n, decode_all
+    def __init__(self, cols: _Columns, decode_all, prefix: tuple = ()):
+        self.cols, self.n, self._decode_all, self.prefix = cols, cols.n, decode_all, tuple(prefix)
 
     def ints(self, name):
-        return self.cols.column((name,)).astype(np.int64)
+        return self.cols.column(self.prefix + (name,)).astype(np.int64)
 
     def floats(self, name, default=None):
-        return self.cols.column((name,)).astype(float)
+        return self.cols.column(self.prefix + (name,)).astype(float)
 
     def rows(self, name):
-        return self.cols.column((name,) if isinstance(name, str) else name).astype(float, copy=False)
+        return self.cols.column(self.prefix + ((name,) if isinstance(name, str) else tuple(name))
+                                ).astype(float, copy=False)
 
     def first(self, name):
-        return self.cols.column((name,))[0].item()
+        return self.cols.column(self.prefix + (name,))[0].item()
 
     def time(self, field_path):
-        sec = self.cols.column(field_path + ("sec",)).astype(float)
-        nsec = self.cols.column(field_path + ("nanosec",)).astype(float)
+        sec = self.cols.column(self.prefix + field_path + ("sec",)).astype(float)
+        nsec = self.cols.column(self.prefix + field_path + ("nanosec",)).astype(float)
         return sec + nsec * 1e-9
 
     def stamps(self):
@@ -923,6 +936,148 @@ class _ObjTable:
 
     def objects(self):
         return self.msgs
+
+
+class _MergedTable:
+    """Several tables of one agent and kind as one (elements of per-team arrays in several layout
+    groups / channels, or a per-agent topic next to a per-team one): rows in (log time, file
+    order, element index) order, as the reference path appends them. `pieces`: [(table, log
+    times, file orders, element indices)], one entry per row of the table."""
+
+    def __init__(self, pieces: list):
+        self.parts = [pc[0] for pc in pieces]
+        t = np.concatenate([np.asarray(pc[1], dtype=np.uint64) for pc in pieces])
+        o = np.concatenate([np.asarray(pc[2], dtype=np.int64) for pc in pieces])
+        e = np.concatenate([np.asarray(pc[3], dtype=np.int64) for pc in pieces])
+        self.perm = np.lexsort((e, o, t))
+        self.n = int(self.perm.size)
+
+    def _cat(self, arrays):
+        return np.concatenate(arrays)[self.perm]
+
+    def ints(self, name):
+        return self._cat([p.ints(name) for p in self.parts])
+
+    def floats(self, name, default=None):
+        return self._cat([p.floats(name, default) for p in self.parts])
+
+    def rows(self, name):
+        parts = [p.rows(name) for p in self.parts]
+        if all(isinstance(r, np.ndarray) and r.ndim == 2 for r in parts) and \
+                len({r.shape[1] for r in parts}) == 1:
+            return self._cat(parts)
+        flat = [row for r in parts for row in r]
+        return [flat[i] for i in self.perm.tolist()]
+
+    def first(self, name):
+        return self.ints(name)[0].item()
+
+    def stamps(self):
+        return self._cat([p.stamps() for p in self.parts])
+
+
+_TEAM_ARRAY_CACHE: dict = {}
+
+
+def _team_array(topic: str, type_name: str):
+    """(array field, per-agent kind) for a per-team topic carrying its array type, else None."""
+    key = (topic, type_name)
+    if key in _TEAM_ARRAY_CACHE:                      # called per message by the reference path
+        return _TEAM_ARRAY_CACHE[key]
+    out = None
+    tk = team_topic_kind(topic)
+    if tk is not None:
+        _, field_name, kind = tk
+        from hybrid_team_control.transport import msg_defs
+        try:
+            ok = msg_defs.normalize(type_name) == TEAM_TOPIC_TYPES[field_name]
+        except Exception:               # noqa: BLE001 - not a type name we know
+            ok = False
+        out = (field_name, kind) if ok else None
+    if len(_TEAM_ARRAY_CACHE) < 10_000:
+        _TEAM_ARRAY_CACHE[key] = out
+    return out
+
+
+def _layout_groups(codec, datas: list, max_groups: int = 64) -> list:
+    """Index arrays partitioning a channel's messages into groups that probably share one layout:
+    the same size and the same bytes where the first message of that size has its strings (the
+    agent ids of a per-team array); beyond `max_groups` the rest in one group. Only a heuristic:
+    `_Columns` checks each group."""
+    sizes = np.fromiter(map(len, datas), dtype=np.int64, count=len(datas))
+    groups = []
+    for size in np.unique(sizes).tolist():
+        idx = np.flatnonzero(sizes == size)
+        if idx.size < 2:
+            groups.append(idx)
+            continue
+        try:
+            entries, _, _ = _plan(codec.type_name, datas[int(idx[0])])
+        except Exception:               # noqa: BLE001 - not our layout: message by message
+            groups.append(idx)
+            continue
+        spans = [(pos, n) for pos, code, n in entries.values() if code == "s" and n]
+        if not spans:
+            groups.append(idx)
+            continue
+        M = np.frombuffer(b"".join([datas[i] for i in idx.tolist()]), dtype=np.uint8).reshape(idx.size, size)
+        key = np.concatenate([M[:, pos:pos + n] for pos, n in spans], axis=1)
+        left = np.arange(idx.size)
+        while left.size and len(groups) < max_groups:    # split off the rows like the first one
+            same = (key[left] == key[left[0]]).all(axis=1)
+            groups.append(idx[left[same]])
+            left = left[~same]
+        if left.size:                                    # too many layouts: message by message
+            groups.append(idx[left])
+    return groups
+
+
+def _explode(dec, cid: int, t, orders, datas: list, field_name: str, out: dict) -> None:
+    """The elements of a per-team channel's array messages (sorted by log time) as tables per
+    agent: out[agent_id] += [(table, log times, file orders, element indices)]. Groups of >= 2
+    messages with one layout column-wise (`_ColTable` per element position: no per-message work),
+    the other messages decoded one by one (codec, else rosbags) and their elements distributed."""
+    t = np.asarray(t, dtype=np.uint64)
+    o = np.asarray(orders, dtype=np.int64)
+    codec = dec.codec(cid)
+    rest = np.arange(len(datas), dtype=np.int64)
+    if codec is not None and len(datas) >= 2:
+        left = []
+
+        def no_objects():
+            raise RuntimeError("element tables are not decoded to objects")
+        for idx in _layout_groups(codec, datas):
+            cols = None
+            if idx.size >= 2:
+                try:
+                    cols = _Columns(codec, [datas[i] for i in idx.tolist()])
+                    count = cols.count((field_name,))
+                except Exception:       # noqa: BLE001 - any doubt: message by message
+                    cols = None
+            if cols is None:
+                left.append(idx)
+                continue
+            ti, oi = t[idx], o[idx]
+            for k in range(count):
+                aid = cols.string((field_name, k, "agent_id"))
+                out.setdefault(aid, []).append((_ColTable(cols, no_objects, (field_name, k)), ti, oi,
+                                                np.full(idx.size, k, dtype=np.int64)))
+        rest = np.sort(np.concatenate(left)) if left else rest[:0]
+    if rest.size == 0:
+        return
+    msgs = dec.decode_all(cid, [datas[i] for i in rest.tolist()], t[rest])
+    per: dict = {}
+    for i, m in zip(rest.tolist(), msgs):
+        for k, el in enumerate(getattr(m, field_name)):
+            lst = per.get(el.agent_id)
+            if lst is None:
+                lst = per[el.agent_id] = ([], [], [])
+            lst[0].append(el)
+            lst[1].append(i)
+            lst[2].append(k)
+    for aid, (els, ii, kk) in per.items():
+        ii = np.array(ii, dtype=np.int64)
+        out.setdefault(aid, []).append((_ObjTable(els), t[ii], o[ii], np.array(kk, dtype=np.int64)))
 
 
 def _table(codec, datas: list, decode_all):
@@ -1067,6 +1222,12 @@ def _load_run_rosbags(p: Path, complete: bool) -> RunData:
     ref_t, ref_r01, ref_offsets, clock = [], [], [], []
     for topic, typ, _t, msg in messages:
         counts[topic] = counts.get(topic, 0) + 1
+        team = _team_array(topic, typ)
+        if team is not None:            # per-team array: each element as on /<agent_id>/<kind>
+            field_name, kind = team
+            for el in msg[field_name]:
+                per_agent.setdefault(el["agent_id"], {}).setdefault(kind, []).append(el)
+            continue
         if topic == "/clock":
             c = msg["clock"]
             clock.append(int(c["sec"]) + int(c["nanosec"]) * 1e-9)
@@ -1151,7 +1312,21 @@ def _load_run_codec(p: Path, complete: bool) -> RunData:
         if datas:
             per_topic.setdefault(ch[0], []).append((cid, t, orders, datas))
     topics = []
+    pieces: dict = {}                    # (agent_id, kind) -> [(table, log times, orders, elements)]
     for topic, parts in per_topic.items():
+        first = min((int(x[1][0]), int(x[2][0])) for x in parts)
+        arrays = [x for x in parts if _team_array(topic, dec.channel(x[0])[1])]
+        if arrays:                                    # per-team topic: explode the arrays
+            field_name, kind = _team_array(topic, dec.channel(arrays[0][0])[1])
+            by_agent: dict = {}
+            for cid, t, orders, datas in arrays:
+                _explode(dec, cid, t, orders, datas, field_name, by_agent)
+            for aid, lst in by_agent.items():
+                pieces.setdefault((aid, kind), []).extend(lst)
+            parts = [x for x in parts if not any(x is a for a in arrays)]
+            topics.append((first, topic, sum(len(x[3]) for x in arrays), None))
+            if not parts:
+                continue
         if len(parts) == 1:
             cid, t, orders, datas = parts[0]
             relevant = topic in ("/clock", "/formation/reference") or _AGENT_TOPIC.match(topic)
@@ -1163,14 +1338,29 @@ def _load_run_codec(p: Path, complete: bool) -> RunData:
             allm = [m for x in parts for m in dec.decode_all(x[0], x[3], x[1])]
             idx = np.lexsort((o, t))
             t, orders, table = t[idx], o[idx].tolist(), _ObjTable([allm[i] for i in idx])
-        topics.append(((int(t[0]), int(orders[0])), topic, table))
+        if arrays:                                    # other channels on a per-team topic
+            topics[-1] = (first, topic, topics[-1][2] + table.n, None)
+        else:
+            topics.append((first, topic, table.n, table))
+        m = _AGENT_TOPIC.match(topic)
+        if m:
+            pieces.setdefault((m["agent"], m["kind"]), []).append(
+                (table, t, orders, np.zeros(len(orders), dtype=np.int64)))
     topics.sort(key=lambda x: x[0])                   # topics in the order of their first message
 
     counts: dict = {}
     per_agent: dict = {}                 # agent_id -> kind -> table
     ref_t, ref_r01, ref_offsets, clock, ref_cols = [], [], [], np.zeros(0), None
-    for _, topic, table in topics:
-        counts[topic] = table.n
+    # agents in the order of their first message (or array element), as the reference path
+    firsts = sorted((min((int(pc[1][0]), int(pc[2][0]), int(pc[3][0])) for pc in lst), key)
+                    for key, lst in pieces.items())
+    for _, (aid, kind) in firsts:
+        lst = pieces[(aid, kind)]
+        per_agent.setdefault(aid, {})[kind] = lst[0][0] if len(lst) == 1 else _MergedTable(lst)
+    for _, topic, n, table in topics:
+        counts[topic] = n
+        if table is None:
+            continue
         if topic == "/clock":
             clock = table.time(("clock",)) if isinstance(table, _ColTable) else \
                 np.array([int(m.clock.sec) + int(m.clock.nanosec) * 1e-9 for m in table.msgs], dtype=float)
@@ -1180,9 +1370,6 @@ def _load_run_codec(p: Path, complete: bool) -> RunData:
             if ref_cols is None:
                 ref_t, ref_r01, ref_offsets = _reference_lists(table)
             continue
-        m = _AGENT_TOPIC.match(topic)
-        if m:
-            per_agent.setdefault(m["agent"], {})[m["kind"]] = table
 
     dropped: dict = {}
     agents = {}

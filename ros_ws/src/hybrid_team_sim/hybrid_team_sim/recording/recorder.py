@@ -3,12 +3,18 @@
 log_time = receive time (ns, `clock()`; wall clock by default, as rosbag2's receive timestamp),
 publish_time = the message's header stamp (for rosgraph_msgs/Clock its `clock` field; else the
 receive time).  Counts what was received, written and failed per topic, so a loss is visible.
+
+Run topics: per agent (processes.topics: per_agent, `run_topics`) or batched per team
+(processes.topics: per_team, `team_topics`): /team<i>/states, /team<i>/injected, /team<i>/commands,
+/team<i>/diagnostics, array messages whose elements are exactly the per-agent messages
+(bag.load_run explodes them back to the agents).
 """
 from __future__ import annotations
 
+import re
+import struct
 import sys
 import threading
-import struct
 import time
 from collections.abc import Mapping
 
@@ -25,23 +31,58 @@ AGENT_TOPIC_TYPES = {
 }
 GLOBAL_TOPICS = [("/clock", "rosgraph_msgs/msg/Clock"),
                  ("/formation/reference", "hybrid_team_msgs/msg/FormationReference")]
+# processes.topics: per_team -- /team<i>/<suffix>: array type, per-agent kind of its elements
+# (the array field holding them is named like the suffix), in the order of agent_topics
+TEAM_TOPIC_TYPES = {
+    "states": "hybrid_team_msgs/msg/AgentStateArray",
+    "injected": "hybrid_team_msgs/msg/InjectedTermsArray",
+    "commands": "hybrid_team_msgs/msg/AgentCommandArray",
+    "diagnostics": "hybrid_team_msgs/msg/ControllerDiagnosticsArray",
+}
+TEAM_TOPIC_KINDS = {"states": "state", "injected": "injected", "commands": "command",
+                    "diagnostics": "diagnostics"}
+TEAM_TOPIC = re.compile(r"^/team(?P<team>\d+)/(?P<suffix>states|injected|commands|diagnostics)$")
 
 
-def run_topics(agent_ids=(), clock: bool = True, reference: bool = True) -> list:
-    """[(topic, type_name)] of a run (run_data.py) for the given agent ids."""
+def run_topics(agent_ids=(), clock: bool = True, reference: bool = True, teams=()) -> list:
+    """[(topic, type_name)] of a run (run_data.py) for the given agent ids (per-agent topics) and
+    team indices (per-team topics, `team_topics`)."""
     out = [t for t in GLOBAL_TOPICS if (t[0] != "/clock" or clock)
            and (t[0] != "/formation/reference" or reference)]
     for aid in agent_ids:
         for kind, topic in agent_topics(aid).items():
             out.append((topic, AGENT_TOPIC_TYPES[kind]))
+    return out + team_topics(teams)
+
+
+def team_topics(teams) -> list:
+    """[(topic, type_name)] of the per-team topics (processes.topics: per_team) of the given team
+    indices i (1-based): /team<i>/states, /team<i>/injected, /team<i>/commands, /team<i>/diagnostics."""
+    out = []
+    for i in teams:
+        if isinstance(i, bool) or int(i) != i or int(i) < 1:
+            raise ValueError(f"team index {i!r}: expected an integer >= 1")
+        out += [(f"/team{int(i)}/{suffix}", typ) for suffix, typ in TEAM_TOPIC_TYPES.items()]
     return out
 
 
+def team_topic_kind(topic: str) -> tuple | None:
+    """(team index, array field = topic suffix, per-agent kind of the elements) of a per-team
+    topic, None for any other topic."""
+    m = TEAM_TOPIC.match(topic)
+    if m is None:
+        return None
+    return int(m["team"]), m["suffix"], TEAM_TOPIC_KINDS[m["suffix"]]
+
+
 def topic_type(topic: str) -> str | None:
-    """Type of a known run topic (None if not one of run_data.py's topics)."""
+    """Type of a known run topic (None if not one of run_data.py's topics or a per-team topic)."""
     for t, typ in GLOBAL_TOPICS:
         if t == topic:
             return typ
+    m = TEAM_TOPIC.match(topic)
+    if m:
+        return TEAM_TOPIC_TYPES[m["suffix"]]
     kind = topic.rsplit("/", 1)[-1]
     if topic.count("/") >= 2 and kind in AGENT_TOPIC_TYPES:
         return AGENT_TOPIC_TYPES[kind]

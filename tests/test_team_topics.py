@@ -1,0 +1,138 @@
+"""processes.topics: per_team (NOTES N27): the reduced scenario launched as separate processes with
+the agents' messages batched in one array per team and step gives bit-for-bit the same closed loop
+as one topic per agent; the recording is read with rosbags (not our reader) and with load_run;
+a malformed element of a state array is dropped and counted, the rest of the array is used."""
+import random
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from rosbags.highlevel import AnyReader
+
+from hybrid_team_sim.launcher import launch
+from hybrid_team_sim.recording.bag import load_run
+
+SMALL = Path("tests/data/scenario_small.yaml")
+pytestmark = pytest.mark.slow
+
+LEAF = {"states": "state", "commands": "command", "diagnostics": "diagnostics", "injected": "injected"}
+
+
+def _scenario(tmp_path, name, topics, duration=2.0, agents_per_process=2) -> Path:
+    cfg = yaml.safe_load(SMALL.read_text())
+    cfg["gains"]["dir"] = str(Path("design/gains").resolve())
+    cfg["duration"] = duration
+    cfg["processes"] = {"topics": topics, "agents_per_process": agents_per_process}
+    p = tmp_path / f"{name}.yaml"
+    p.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    return p
+
+
+def _per_agent_view(path: Path) -> dict:
+    """'/<agent>/<kind>' -> [message], array elements exploded here with rosbags' own decoding."""
+    out = {}
+    with AnyReader([path]) as reader:
+        for conn, _, raw in reader.messages():
+            m = reader.deserialize(raw, conn.msgtype)
+            parts = conn.topic.strip("/").split("/")
+            if conn.msgtype.endswith("Array"):
+                for el in getattr(m, parts[1]):
+                    out.setdefault(f"/{el.agent_id}/{LEAF[parts[1]]}", []).append(el)
+            else:
+                out.setdefault(conn.topic, []).append(m)
+    return out
+
+
+@pytest.fixture(scope="module")
+def both_runs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("team_topics")
+    out = {}
+    for topics in ("per_agent", "per_team"):
+        bag = d / f"{topics}.mcap"
+        res = launch(_scenario(d, topics, topics), record=str(bag), domain_id=random.randint(100, 200),
+                     localhost=True, log=lambda m: None)
+        out[topics] = (res, bag, _per_agent_view(bag))
+    return out
+
+
+def test_per_team_topics_are_arrays_on_the_wire(both_runs):
+    _, bag, _ = both_runs["per_team"]
+    with AnyReader([bag]) as reader:
+        topics = {c.topic: c.msgtype for c in reader.connections}
+    for i in (1, 2):
+        assert topics[f"/team{i}/states"] == "hybrid_team_msgs/msg/AgentStateArray"
+        assert topics[f"/team{i}/commands"] == "hybrid_team_msgs/msg/AgentCommandArray"
+        assert topics[f"/team{i}/diagnostics"] == "hybrid_team_msgs/msg/ControllerDiagnosticsArray"
+        assert topics[f"/team{i}/injected"] == "hybrid_team_msgs/msg/InjectedTermsArray"
+    assert not any(t.endswith("/state") or t.endswith("/command") for t in topics)
+
+
+def test_per_team_run_is_the_per_agent_run_bit_for_bit(both_runs):
+    (ra, _, a), (rt, _, t) = both_runs["per_agent"], both_runs["per_team"]
+    for res in (ra, rt):
+        s = res["summary"]
+        assert s["completed"] and res["died"] == [] and sum(s["misses"].values()) == 0
+    assert rt["summary"]["topics"] == "per_team" and rt["summary"]["foreign_commands"] == 0
+    n = ra["summary"]["steps"]
+    agents = sorted({k.strip("/").rsplit("/", 1)[0] for k in a if k.endswith("/state")})
+    assert len(agents) == 6
+    for ag in agents:
+        sa, st = a[f"/{ag}/state"], t[f"/{ag}/state"]
+        assert [m.step for m in st] == list(range(n + 1))
+        assert all(np.array_equal(x.state, y.state) for x, y in zip(sa, st)), ag        # identical loop
+        ca = {m.step: m.torque for m in a[f"/{ag}/command"]}
+        ct = {m.step: m.torque for m in t[f"/{ag}/command"]}
+        assert ca.keys() == ct.keys() >= set(range(n))
+        assert all(np.array_equal(ca[k], ct[k]) for k in ca), ag
+        for view in (a, t):     # diagnostics and ground truth of every step (the recorder was matched first)
+            assert {m.step for m in view[f"/{ag}/diagnostics"]} >= set(range(n)), ag
+            assert [m.step for m in view[f"/{ag}/injected"]] == list(range(n)), ag
+
+
+def test_load_run_reads_both_recordings_alike(both_runs):
+    runs = {k: load_run(v[1]) for k, v in both_runs.items()}
+    a, t = runs["per_agent"], runs["per_team"]
+    assert a.agents.keys() == t.agents.keys()
+    for aid in a.agents:
+        x, y = a.agents[aid], t.agents[aid]
+        assert np.array_equal(x.state, y.state) and np.array_equal(x.state_t, y.state_t), aid
+        assert np.array_equal(x.torque, y.torque), aid
+        assert np.array_equal(x.position_error, y.position_error), aid
+
+
+def test_a_malformed_array_element_is_dropped_and_counted_the_others_are_used(tmp_path, monkeypatch):
+    from hybrid_team_control.runtime.messages import Factory
+    from hybrid_team_control.transport.node import create_node
+
+    monkeypatch.setenv("ROS_LOCALHOST_ONLY", "1")
+    dom = random.randint(100, 200)
+    bag = tmp_path / "bad.mcap"
+    result = {}
+    sc = _scenario(tmp_path, "bad", "per_team", duration=4.0, agents_per_process=3)
+    th = threading.Thread(target=lambda: result.update(launch(sc, record=str(bag), domain_id=dom, localhost=True,
+                                                              log=lambda m: None)))
+    th.start()
+    node = create_node("injector", domain_id=dom)
+    f = Factory(node)
+    Array = node.message_type("hybrid_team_msgs/msg/AgentStateArray")
+    pub = node.create_publisher("hybrid_team_msgs/msg/AgentStateArray", "/team1/states")
+    seen = []
+    node.create_subscription("rosgraph_msgs/msg/Clock", "/clock", lambda m: seen.append(m.clock.sec))
+    assert node.wait_for(lambda: seen and seen[-1] >= 1, 120.0)      # the run is going (t >= 1 s)
+    bad = [f.State(header=f.header(1.0), agent_id="team1/follower1", team=1, index=1, role=1, step=10 ** 6,
+                   state=[float("nan")] * 27),
+           f.State(header=f.header(1.0), agent_id="team1/follower2", team=1, index=2, role=1, step=10 ** 6,
+                   state=[0.0] * 5)]
+    pub.publish(Array(header=f.header(1.0), states=bad))
+    th.join(120)
+    node.destroy()
+    assert result["summary"]["completed"] and result["died"] == []
+    assert sum(result["summary"]["misses"].values()) == 0
+    view = _per_agent_view(bag)
+    for aid in ("team1/follower1", "team1/follower2"):
+        diag = view[f"/{aid}/diagnostics"]
+        assert diag[-1].dropped_inputs >= 1, aid                     # each bad element counted
+        assert diag[-1].step >= 399, aid                             # and it kept controlling
+    assert view["/team1/leader/diagnostics"][-1].dropped_inputs == 0  # the rest of the team unaffected
