@@ -1,11 +1,14 @@
 """Scale-out benchmark (issue 5): N teams x (1 + 20) agents at 50 Hz, lock-step over DDS, with
-composition (one controller process per team) and per-team simulators; the real-time factor, CPU
-time and resident memory of the node set, for 1, 5 and 10 teams (21, 105, 210 agents), with the
-agents' messages batched per team (processes.topics: per_team, N27) and one topic per agent
-(per_agent), side by side.
-Target (issue 5): 210 agents at >= 1x real time at 50 Hz.
+composition (--agents-per-process controllers per process, default 105 = five teams) and per-team
+simulators (--teams-per-simulator teams per simulator process, default 5; 1 = one process per
+team); the real-time factor, the CPU time of stepping (per node kind, start-up excluded) and the
+resident memory of the node set, for 1, 5 and 10 teams (21, 105, 210 agents), with the agents'
+messages batched per team (processes.topics: per_team, N27) and one topic per agent (per_agent),
+side by side. Target (issue 5): 210 agents at >= 1x real time at 50 Hz.
 
     .venv/bin/python bench/scale.py [--teams 1 5 10] [--duration 2] [--topics per_team per_agent]
+                                    [--agents-per-process 105] [--teams-per-simulator 5]
+                                    [--simulators per_team|single]
 """
 import argparse
 import random
@@ -22,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def scenario(teams: int, duration: float, agents_per_process: int = 21, simulators: str = "per_team",
-             topics: str = "per_team") -> dict:
+             topics: str = "per_team", teams_per_simulator: int = 1) -> dict:
     followers = [{"offset": {"frame": "leader", "keyframes": [[0, [-0.8 - 0.6 * (j // 2), 0.6 if j % 2 else -0.6]]]}}
                  for j in range(20)]
     return {
@@ -32,7 +35,8 @@ def scenario(teams: int, duration: float, agents_per_process: int = 21, simulato
         "gains": {"dir": str(ROOT / "design/gains"), "kind": "hinf"},
         "disturbance": {"variance": 0.01, "channels": "velocity", "steps": []},
         "coupling": {"gain": 0.01, "channels": "velocity"},
-        "processes": {"agents_per_process": agents_per_process, "simulators": simulators, "topics": topics},
+        "processes": {"agents_per_process": agents_per_process, "simulators": simulators, "topics": topics,
+                      "teams_per_simulator": teams_per_simulator},
         "formation": {
             "leader_path": {"type": "sine", "length": 20.0, "amplitude": 0.5, "wavelength": 10.0,
                             "speed": 0.15, "ramp_time": 2.0},
@@ -90,7 +94,8 @@ class RunWindow:
         self.launch, self.marks = None, []
 
     def log(self, line: str) -> None:
-        if "plant_simulator: t =" in line and (line.startswith("[plant_simulator]") or "team1]" in line):
+        first = next(p.name for p in self.launch.procs if p.name.startswith("plant_simulator"))
+        if "plant_simulator: t =" in line and line.startswith(f"[{first}]"):
             t = float(line.split("t =")[1].split("/")[0])
             if not self.marks or "(100 %" in line:
                 self.marks.append((t, cpu_ticks(self.launch)))
@@ -106,8 +111,10 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--teams", type=int, nargs="+", default=[1, 5, 10])
     ap.add_argument("--duration", type=float, default=2.0, help="simulated seconds per size [2]")
-    ap.add_argument("--agents-per-process", type=int, default=21, help="controllers per process [21: one per team]")
+    ap.add_argument("--agents-per-process", type=int, default=105, help="controllers per process [105: five teams]")
     ap.add_argument("--simulators", choices=("single", "per_team"), default="per_team")
+    ap.add_argument("--teams-per-simulator", type=int, default=5,
+                    help="teams per simulator process with --simulators per_team [5]")
     ap.add_argument("--topics", choices=("per_agent", "per_team"), nargs="+", default=["per_team", "per_agent"],
                     help="processes.topics, each run side by side [per_team per_agent]")
     a = ap.parse_args(argv)
@@ -119,8 +126,8 @@ def main(argv=None) -> int:
         for teams in a.teams:
             d = Path(tempfile.mkdtemp(prefix="bench-scale-"))
             f = d / "s.yaml"
-            f.write_text(yaml.safe_dump(scenario(teams, a.duration, a.agents_per_process, a.simulators, topics),
-                                        sort_keys=False))
+            f.write_text(yaml.safe_dump(scenario(teams, a.duration, a.agents_per_process, a.simulators, topics,
+                                                 a.teams_per_simulator), sort_keys=False))
             sc = load_scenario(f)
             win = RunWindow()
             L = win.launch = Launch(sc, str(f), None, env=node_environment(True, random.randint(100, 200)), log=win.log)
@@ -139,7 +146,8 @@ def main(argv=None) -> int:
             ph = s.get("step_phase_us") or {}
             print(f"topics {topics}, {len(sc.agents):4d} agents: RTF {rows[-1][2]:.3f}; (slowest) simulator step, "
                   "mean us: " + ", ".join(f"{k.replace('_', ' ')} {v:.0f}" for k, v in ph.items()), flush=True)
-    print(f"\n{a.agents_per_process} controllers per process, simulators {a.simulators}")
+    print(f"\n{a.agents_per_process} controllers per process, simulators {a.simulators}"
+          + (f", {a.teams_per_simulator} team(s) per simulator" if a.simulators == "per_team" else ""))
     for topics, rows in table.items():
         print(f"\nprocesses.topics: {topics}")
         print("agents  processes  RTF(lock-step, 50 Hz)  sim wall [s]  launch wall [s]  CPU [s]  peak RSS [MiB]  misses"

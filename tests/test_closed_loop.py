@@ -154,3 +154,23 @@ def test_controllers_keep_the_last_reference_through_a_broadcast_gap():
         sim.advance(sim.exogenous())
     assert sim.failed == {}
     assert all(c.stale_steps == len(gap) for c in ctrl.values())
+
+
+def test_reference_buffer_keeps_time_order_and_prunes_like_the_definition():
+    """add() keeps the samples sorted even when one arrives late; prune_before(t) leaves every
+    sample at or after t plus the newest one before t (the stale fallback)."""
+    from hybrid_team_control.runtime.controller import ReferenceBuffer, ReferenceSample
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        times = list(np.round(rng.choice(np.arange(0, 2, 0.02), size=25, replace=False), 9))
+        if rng.random() < 0.5:
+            times.sort()
+        buf = ReferenceBuffer()
+        for t in times:
+            buf.add(ReferenceSample(float(t), np.zeros(9), np.zeros(9)))
+        assert list(buf._by_t) == sorted(times)
+        cut = float(rng.choice(times)) + float(rng.choice([0.0, 0.01]))
+        buf.prune_before(cut)
+        before = [t for t in times if t < cut - 1e-9]
+        want = sorted([t for t in times if t >= cut - 1e-9] + ([max(before)] if before else []))
+        assert list(buf._by_t) == want

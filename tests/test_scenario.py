@@ -72,6 +72,9 @@ def test_small_scenario_builds_the_agent_set(tmp_path):
     (lambda c: c["formation"]["teams"][1].pop("leader_offset"), "leader_offset"),
     (lambda c: c["formation"]["leader_path"].update(speed=-1), "leader_path.speed"),
     (lambda c: c.update(processes={"agents_per_process": 0}), "agents_per_process"),
+    (lambda c: c.update(processes={"teams_per_simulator": 0}), "teams_per_simulator"),
+    (lambda c: c.update(processes={"topics": "per_robot"}), "processes.topics"),
+    (lambda c: c.update(processes={"batching": True}), "processes: unknown key 'batching'"),
 ])
 def test_bad_scenarios_are_refused_with_file_and_key(tmp_path, mutate, match):
     p = _write(tmp_path, mutate)

@@ -20,11 +20,11 @@ pytestmark = pytest.mark.slow
 LEAF = {"states": "state", "commands": "command", "diagnostics": "diagnostics", "injected": "injected"}
 
 
-def _scenario(tmp_path, name, topics, duration=2.0, agents_per_process=2) -> Path:
+def _scenario(tmp_path, name, topics, duration=2.0, agents_per_process=2, **processes) -> Path:
     cfg = yaml.safe_load(SMALL.read_text())
     cfg["gains"]["dir"] = str(Path("design/gains").resolve())
     cfg["duration"] = duration
-    cfg["processes"] = {"topics": topics, "agents_per_process": agents_per_process}
+    cfg["processes"] = {"topics": topics, "agents_per_process": agents_per_process, **processes}
     p = tmp_path / f"{name}.yaml"
     p.write_text(yaml.safe_dump(cfg, sort_keys=False))
     return p
@@ -100,6 +100,40 @@ def test_load_run_reads_both_recordings_alike(both_runs):
         assert np.array_equal(x.state, y.state) and np.array_equal(x.state_t, y.state_t), aid
         assert np.array_equal(x.torque, y.torque), aid
         assert np.array_equal(x.position_error, y.position_error), aid
+
+
+def test_per_team_simulators_with_per_team_topics_agree_with_one_simulator(both_runs, tmp_path):
+    """Two simulator processes (one per team) exchange the leaders' states on the leaders' own
+    topics while the teams' messages are batched."""
+    bag = tmp_path / "split.mcap"
+    res = launch(_scenario(tmp_path, "split", "per_team", simulators="per_team"), record=str(bag),
+                 domain_id=random.randint(100, 200), localhost=True, log=lambda m: None)
+    s = res["summary"]
+    assert s["completed"] and res["died"] == [] and len(s["per_simulator"]) == 2
+    assert sum(s["misses"].values()) == 0 and s["external_state_misses"] == 0
+    split, one = _per_agent_view(bag), both_runs["per_agent"][2]
+    for topic, msgs in one.items():
+        if topic.endswith("/state"):
+            a, b = {m.step: m.state for m in msgs}, {m.step: m.state for m in split[topic]}
+            assert a.keys() == b.keys(), topic
+            worst = max(np.abs(np.asarray(a[k]) - np.asarray(b[k])).max() for k in a)
+            assert worst < 1e-9, (topic, worst)      # the tolerance of the per_agent split test
+
+
+def test_node_set_groups_teams_per_simulator_and_counts_state_readers(tmp_path):
+    from hybrid_team_control.runtime.node_set import node_set, simulator_groups, state_readers
+    from hybrid_team_control.runtime.scenario import load_scenario
+    sc = load_scenario(_scenario(tmp_path, "g", "per_team", agents_per_process=2, simulators="per_team",
+                                 teams_per_simulator=2))
+    assert simulator_groups(sc) == [[1, 2]]
+    # agents (t1L t1F1) (t1F2 t2L) (t2F1 t2F2): team 1 in 2 controller processes, team 2 in 2
+    assert state_readers(sc, record=False) == "1=2,2=2" and state_readers(sc, record=True) == "1=3,2=3"
+    names = [n.name for n in node_set(sc, "s.yaml", record="r.mcap")]
+    assert names[0] == "plant_simulator_teams1-2" and "recorder" in names
+    rec = next(n for n in node_set(sc, "s.yaml", record="r.mcap") if n.name == "recorder")
+    assert "--teams" in rec.arguments and "--agents" not in rec.arguments
+    one = load_scenario(_scenario(tmp_path, "h", "per_agent", simulators="per_team"))
+    assert simulator_groups(one) == [[1], [2]] and state_readers(one, record=True) == "2"
 
 
 def test_a_malformed_array_element_is_dropped_and_counted_the_others_are_used(tmp_path, monkeypatch):

@@ -106,7 +106,7 @@ class ControllerHost:
         """The command now (the lock-step waits for it); the diagnostics are queued until
         `flush_diagnostics`, so the other agents of this process get their commands first."""
         c = self.ctrl[aid]
-        self.last_torque[aid] = out.torque.tolist()
+        self.last_torque[aid] = self.f.floats(out.torque)
         self.cmd_out.put(aid, self.f.Command(header=self.f.header(out.t), agent_id=aid, step=out.step,
                                              torque=self.last_torque[aid]))
         if self.diag_out.subscribed(aid):         # built only when someone listens (N27)
@@ -116,9 +116,9 @@ class ControllerHost:
         f, queue, self.diag_queue = self.f, self.diag_queue, []
         for aid, out, dropped, lost, stale in queue:
             self.diag_out.put(aid, f.Diag(
-                header=f.header(out.t), agent_id=aid, step=out.step, tracking_error=out.tracking_error.tolist(),
-                position_error=out.position_error, reference_state=out.reference_state.tolist(),
-                error_state=out.error_state.tolist(), feedback=out.feedback.tolist(),
+                header=f.header(out.t), agent_id=aid, step=out.step, tracking_error=f.floats(out.tracking_error),
+                position_error=out.position_error, reference_state=f.floats(out.reference_state),
+                error_state=f.floats(out.error_state), feedback=f.floats(out.feedback),
                 compute_time_us=out.compute_time_us, compute_cpu_us=out.compute_cpu_us,
                 dropped_inputs=dropped, lost_inputs=lost, missed_deadlines=stale))
         self.diag_out.flush()

@@ -40,8 +40,8 @@ def main(argv=None) -> int:
     def publish_due():
         for k in ref.due(clock["t"]):
             t, r01, offs = ref.sample(k)
-            pub.publish(f.Ref(header=f.header(t), r01=r01.tolist(),
-                              offsets=[f.Offset(agent_id=a, offset=v.tolist()) for a, v in offs.items()]))
+            pub.publish(f.Ref(header=f.header(t), r01=f.floats(r01),
+                              offsets=[f.Offset(agent_id=a, offset=f.floats(v)) for a, v in offs.items()]))
     stop = {"flag": False}
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.__setitem__("flag", True))

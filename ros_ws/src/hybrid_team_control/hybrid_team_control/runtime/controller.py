@@ -57,11 +57,15 @@ class ReferenceBuffer:
         self._by_t: OrderedDict = OrderedDict()
 
     def add(self, s: ReferenceSample) -> None:
+        """Keep the samples sorted by time (they arrive in order; a late one is sorted in)."""
         key = round(s.t, 9)
-        self._by_t[key] = s
-        self._by_t.move_to_end(key)
-        while len(self._by_t) > self.capacity:
-            self._by_t.popitem(last=False)
+        by_t = self._by_t
+        newest = next(reversed(by_t)) if by_t else None
+        by_t[key] = s
+        if newest is not None and key < newest:
+            self._by_t = by_t = OrderedDict(sorted(by_t.items()))
+        while len(by_t) > self.capacity:
+            by_t.popitem(last=False)
 
     def __len__(self) -> int:
         return len(self._by_t)
@@ -81,11 +85,13 @@ class ReferenceBuffer:
     def prune_before(self, t: float) -> None:
         """Drop the samples before t, except the newest of them: the one a controller falls back
         on (stale) while the broadcast is interrupted."""
-        old = [k for k in self._by_t if k < t - 1e-9]
-        if old:
-            old.remove(max(old))
-        for k in old:
-            del self._by_t[k]
+        by_t, limit = self._by_t, t - 1e-9
+        while len(by_t) >= 2:               # sorted by time (add): the oldest first
+            keys = iter(by_t)
+            next(keys)
+            if next(keys) >= limit:         # the second oldest is not before t: keep the oldest
+                break
+            by_t.popitem(last=False)
 
 
 @dataclass

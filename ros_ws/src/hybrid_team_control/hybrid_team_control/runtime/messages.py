@@ -43,13 +43,24 @@ class Factory:
         self.Offset = node.message_type(T_OFFSET)
         self.Injected = node.message_type(T_INJECTED)
         self.Clock = node.message_type(T_CLOCK)
+        self._last_header = None
+        # float64[] content: the DDS backend's codec takes a float64 array as it is (its bytes);
+        # rclpy's message classes get a list
+        self.floats = (lambda a: a) if getattr(node, "backend", "") == "dds" else (lambda a: a.tolist())
 
     def time(self, t: float):
         s, ns = split_time(t)
         return self.Time(sec=s, nanosec=ns)
 
     def header(self, t: float):
-        return self.Header(stamp=self.time(t), frame_id="world")
+        """The header at simulated time t (the last one is reused: every agent's message of a
+        step carries the same stamp; messages are not modified after they are built)."""
+        last = self._last_header
+        if last is not None and last[0] == t:
+            return last[1]
+        h = self.Header(stamp=self.time(t), frame_id="world")
+        self._last_header = (t, h)
+        return h
 
 
 def vec(msg_field) -> np.ndarray:

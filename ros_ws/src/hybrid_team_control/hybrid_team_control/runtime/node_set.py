@@ -33,6 +33,13 @@ def controller_groups(sc: Scenario) -> list:
     return [ids[s:s + n] for s in range(0, len(ids), n)]
 
 
+def simulator_groups(sc: Scenario) -> list:
+    """The teams of each simulator process with `processes.simulators: per_team`:
+    `processes.teams_per_simulator` consecutive teams (1: one process per team)."""
+    n, teams = int(sc.cfg["processes"]["teams_per_simulator"]), sc.teams
+    return [teams[s:s + n] for s in range(0, len(teams), n)]
+
+
 def state_readers(sc: Scenario, record: bool) -> str:
     """--expected-readers of the simulator(s): the subscribers each state topic must have before
     the start. Per agent: its controller (+ the recorder). Per team (N27): every controller
@@ -56,9 +63,11 @@ def node_set(sc: Scenario, scenario_file: str, record: str | None = None, gain_k
     go = ["--wait-for-start"] if wait_for_start else []
     out = []
     if sc.cfg["processes"]["simulators"] == "per_team":
-        for i in sorted({a.team for a in sc.agents}):
-            ids = ",".join(a.agent_id for a in sc.agents if a.team == i)
-            out.append(NodeSpec(f"plant_simulator_team{i}", "hybrid_team_sim", "plant_simulator", f"/team{i}",
+        for teams in simulator_groups(sc):
+            ids = ",".join(a.agent_id for a in sc.agents if a.team in teams)
+            name, ns = ((f"plant_simulator_team{teams[0]}", f"/team{teams[0]}") if len(teams) == 1 else
+                        (f"plant_simulator_teams{teams[0]}-{teams[-1]}", "/"))
+            out.append(NodeSpec(name, "hybrid_team_sim", "plant_simulator", ns,
                                 ("--scenario", scenario_file, "--agents", ids, *go, *readers)))
     else:
         out.append(NodeSpec("plant_simulator", "hybrid_team_sim", "plant_simulator", "/",

@@ -30,7 +30,7 @@ DEFAULTS = {
     "disturbance": {"variance": 0.0, "channels": "velocity", "steps": []},
     "coupling": {"gain": 0.0, "channels": "velocity"},
     "initial_error": {"leader": [0.0] * 6, "follower": [0.0] * 3, "per_agent": {}},
-    "processes": {"agents_per_process": 1, "simulators": "single", "topics": "per_agent"},
+    "processes": {"agents_per_process": 1, "simulators": "single", "teams_per_simulator": 1, "topics": "per_agent"},
     "recording": {"chunk_size": 262144},
     "links": {"drop": 0.0, "seed_offset": 1},   # lossy plant<->controller links (issue 5; N25)
 }
@@ -268,6 +268,9 @@ def _build(path: Path, text: str, cfg: dict) -> Scenario:
             raise ScenarioError(f"{w}: processes.agents_per_process: expected an integer >= 1, got {app!r}")
         if pr["simulators"] not in ("single", "per_team"):
             raise ScenarioError(f"{w}: processes.simulators: expected 'single' or 'per_team', got {pr['simulators']!r}")
+        tps = pr["teams_per_simulator"]
+        if isinstance(tps, bool) or not isinstance(tps, int) or tps < 1:
+            raise ScenarioError(f"{w}: processes.teams_per_simulator: expected an integer >= 1, got {tps!r}")
         if pr["topics"] not in ("per_agent", "per_team"):
             raise ScenarioError(f"{w}: processes.topics: expected 'per_agent' or 'per_team', got {pr['topics']!r}")
         g = cfg["gains"]

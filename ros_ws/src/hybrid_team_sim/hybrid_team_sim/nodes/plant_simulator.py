@@ -111,7 +111,7 @@ class SimulatorHost:
                 continue                # lost on the link
             out.put(a.agent_id, f.State(
                 header=f.header(t), agent_id=a.agent_id, team=a.team, index=a.index,
-                role=0 if a.role == "leader" else 1, step=k, state=self.sim.X[a.agent_id].tolist()))
+                role=0 if a.role == "leader" else 1, step=k, state=f.floats(self.sim.X[a.agent_id])))
             self.t_published[a.agent_id] = time.perf_counter()     # per agent: published now
             sent.append(a.agent_id)
         if out.flush():                 # per team: published now
@@ -122,7 +122,7 @@ class SimulatorHost:
             for a in self.shared_agents:
                 self.shared_out.put(a.agent_id, f.State(
                     header=f.header(t), agent_id=a.agent_id, team=a.team, index=a.index,
-                    role=0 if a.role == "leader" else 1, step=k, state=self.sim.X[a.agent_id].tolist()))
+                    role=0 if a.role == "leader" else 1, step=k, state=f.floats(self.sim.X[a.agent_id])))
 
     def run_step(self, timeout: float, wall_deadline: float | None = None) -> None:
         """One step: states out, commands in (or held), exogenous terms, integration. Lock-step:
@@ -194,7 +194,7 @@ class SimulatorHost:
         exo, t = sim.exogenous(), sim.t
         wanted = self.inj_out.subscribed           # built only when someone listens (N27)
         msgs = [(aid, f.Injected(header=f.header(t), agent_id=aid, step=sim.k,
-                                 disturbance=v.tolist(), coupling=c.tolist()))
+                                 disturbance=f.floats(v), coupling=f.floats(c)))
                 for aid, (v, c) in exo.items() if wanted(aid)]
         return exo, msgs
 
