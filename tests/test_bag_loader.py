@@ -295,7 +295,7 @@ def test_unknown_and_older_types_fall_back_to_rosbags(tmp_path):
             "compute_time_us": 3.0, "dropped_inputs": 0, "lost_inputs": 0, "missed_deadlines": 0}))
         msgs.append(("/team1/leader/state", STATE, t, {
             "header": {"stamp": stamp(k), "frame_id": "world"}, "agent_id": "team1/leader", "team": 1,
-            "index": 0, "role": 0, "step": k, "state": np.full(6, k + 0.25)}))
+            "index": 0, "role": 0, "step": k, "status": 0, "state": np.full(6, k + 0.25)}))
         msgs.append(("/custom", "custom_msgs/msg/Thing", t, {"x": k / 3, "s": f"n{k}",
                                                               "v": np.arange(k % 4, dtype=np.int32)}))
     path = tmp_path / "u.mcap"
@@ -318,7 +318,7 @@ def test_unknown_and_older_types_fall_back_to_rosbags(tmp_path):
 def test_unchunked_file_and_a_corrupt_chunk(tmp_path, run_file):
     msgs = [("/team1/leader/state", STATE, T0 + k * DT_NS, {
         "header": {"stamp": stamp(k), "frame_id": "world"}, "agent_id": "team1/leader", "team": 1,
-        "index": 0, "role": 0, "step": k, "state": np.full(6, k * 1.0)}) for k in range(30)]
+        "index": 0, "role": 0, "step": k, "status": 0, "state": np.full(6, k * 1.0)}) for k in range(30)]
     _custom_file(tmp_path / "flat.mcap", {STATE: msg_defs.schema_text(STATE)}, msgs, chunked=False)
     run = both(tmp_path / "flat.mcap")
     assert not run.truncated and run.agents["team1/leader"].state.shape == (30, 6)

@@ -409,6 +409,7 @@ def write_mcap(run, path):
                 ns, hdr, st = int(t * 1e9), {"stamp": _stamp(t), "frame_id": "world"}, int(a.state_step[k])
                 w.write(f"/{aid}/state", {"header": hdr, "agent_id": aid, "team": a.team, "index": a.index,
                                           "role": 0 if a.role == "leader" else 1, "step": st,
+                                          "status": int(a.state_status[k]) if a.state_status.size else 0,
                                           "state": a.state[k]}, ns)
                 w.write(f"/{aid}/command", {"header": hdr, "agent_id": aid, "step": st,
                                             "torque": a.torque[k]}, ns)
@@ -463,3 +464,31 @@ def test_report_command_refuses_bad_input(tmp_path, capsys):
     bad.write_bytes(b"not an mcap")
     assert report_main([str(bad), "--out", str(tmp_path)]) == 2
     assert "error" in capsys.readouterr().err
+
+
+def test_agents_the_simulator_froze_are_marked_and_left_out_of_the_summary(tmp_path):
+    """AgentState.status = STATUS_FROZEN from the step the simulator stopped an agent (N25 (g)):
+    the loader reads it, the metrics give diverged_at_s, the summary leaves the agent out and the
+    report table says so."""
+    from hybrid_team_sim.recording.bag import load_run
+    from hybrid_team_sim.report.report import metrics_table
+    run = synthetic_run(T=20.0, dt=0.5, teams=1, followers=2)
+    bad = "team1/follower2"
+    for aid, a in run.agents.items():
+        a.state_status = ((a.state_t >= 12.0) if aid == bad else np.zeros(a.state_t.size)).astype(np.int64)
+        if aid == bad:
+            a.position_error = np.where(a.state_t >= 12.0, 50.0, a.position_error)   # the fallen robot
+    bag = tmp_path / "frozen.mcap"
+    write_mcap(run, bag)
+    for decoder in ("fast", "rosbags"):
+        back = load_run(bag, decoder=decoder) if decoder == "rosbags" else load_run(bag)
+        np.testing.assert_array_equal(back.agents[bad].state_status, run.agents[bad].state_status)
+        assert not back.agents["team1/follower1"].state_status.any()
+    m = compute_metrics(load_run(bag), synthetic_gains(), {"coupling_source": "states"})
+    assert m["agents"][bad]["diverged_at_s"] == 12.0
+    assert m["agents"]["team1/follower1"]["diverged_at_s"] is None
+    s = m["summary"]
+    assert s["n_diverged"] == 1 and s["diverged"] == {bad: 12.0} and s["n_agents"] == 3
+    assert s["steady_position_rms_max_m"] < 50.0 and s["all_settled"]   # the frozen agent is not in it (50.0, False with it)
+    text = "\n".join(metrics_table(m))
+    assert "diverged at 12.00 s" in text and "team1/follower2 at 12.00 s" in text

@@ -231,6 +231,7 @@ class AgentState_(IdlStruct, typename="hybrid_team_msgs::msg::dds_::AgentState_"
     index: t.uint16
     role: t.uint8
     step: t.uint64
+    status: t.uint8
     state: t.sequence[t.float64]
 
     @classmethod
@@ -311,6 +312,7 @@ def test_raw_dds_reader_sees_ros2_names_and_cdr(domain):
         assert take("B", 1) == 0                            # role
         step = take("Q", 8)                                 # step: uint64, 8-aligned in XCDR1
         assert step == s.step and step >= 1
+        assert take("B", 1) == 0                            # status: STATUS_INTEGRATED
         n = take("I", 4)
         assert n == 6 and list(take(f"{n}d", 8)) == [0.5 * i - 1.0 for i in range(6)]
         assert len(body) - pos < 4                          # only padding to 4 bytes remains

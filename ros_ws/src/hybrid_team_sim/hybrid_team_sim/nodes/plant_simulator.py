@@ -103,7 +103,7 @@ class SimulatorHost:
                 del by_step[old]
 
     def publish_states(self) -> None:
-        t, k, f = self.sim.t, self.sim.k, self.f
+        t, k, f, failed = self.sim.t, self.sim.k, self.f, self.sim.failed
         self.clock_pub.publish(f.Clock(clock=f.time(t)))
         out, sent = self.state_out, []
         for a in self.sim.agents:
@@ -111,7 +111,8 @@ class SimulatorHost:
                 continue                # lost on the link
             out.put(a.agent_id, f.State(
                 header=f.header(t), agent_id=a.agent_id, team=a.team, index=a.index,
-                role=0 if a.role == "leader" else 1, step=k, state=f.floats(self.sim.X[a.agent_id])))
+                role=0 if a.role == "leader" else 1, step=k, status=int(a.agent_id in failed),
+                state=f.floats(self.sim.X[a.agent_id])))
             self.t_published[a.agent_id] = time.perf_counter()     # per agent: published now
             sent.append(a.agent_id)
         if out.flush():                 # per team: published now
@@ -122,7 +123,8 @@ class SimulatorHost:
             for a in self.shared_agents:
                 self.shared_out.put(a.agent_id, f.State(
                     header=f.header(t), agent_id=a.agent_id, team=a.team, index=a.index,
-                    role=0 if a.role == "leader" else 1, step=k, state=f.floats(self.sim.X[a.agent_id])))
+                    role=0 if a.role == "leader" else 1, step=k, status=int(a.agent_id in failed),
+                    state=f.floats(self.sim.X[a.agent_id])))
 
     def run_step(self, timeout: float, wall_deadline: float | None = None) -> None:
         """One step: states out, commands in (or held), exogenous terms, integration. Lock-step:

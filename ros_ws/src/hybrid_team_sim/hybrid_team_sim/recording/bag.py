@@ -886,7 +886,9 @@ class _ColTable:
     def __init__(self, cols: _Columns, decode_all, prefix: tuple = ()):
         self.cols, self.n, self._decode_all, self.prefix = cols, cols.n, decode_all, tuple(prefix)
 
-    def ints(self, name):
+    def ints(self, name, default=None):
+        if default is not None and self.prefix + (name,) not in self.cols.entries:
+            return np.full(self.n, default, dtype=np.int64)
         return self.cols.column(self.prefix + (name,)).astype(np.int64)
 
     def floats(self, name, default=None):
@@ -917,8 +919,10 @@ class _ObjTable:
     def __init__(self, msgs: list):
         self.msgs, self.n = msgs, len(msgs)
 
-    def ints(self, name):
-        return np.array([int(getattr(m, name)) for m in self.msgs], dtype=np.int64)
+    def ints(self, name, default=None):
+        if default is None:
+            return np.array([int(getattr(m, name)) for m in self.msgs], dtype=np.int64)
+        return np.array([int(getattr(m, name, default)) for m in self.msgs], dtype=np.int64)
 
     def floats(self, name, default=None):
         if default is None:
@@ -955,8 +959,8 @@ class _MergedTable:
     def _cat(self, arrays):
         return np.concatenate(arrays)[self.perm]
 
-    def ints(self, name):
-        return self._cat([p.ints(name) for p in self.parts])
+    def ints(self, name, default=None):
+        return self._cat([p.ints(name, default) for p in self.parts])
 
     def floats(self, name, default=None):
         return self._cat([p.floats(name, default) for p in self.parts])
@@ -1447,8 +1451,9 @@ def _fill_tables(a: AgentSeries, kinds: dict, agent_id: str, dropped: dict) -> N
 
     b = block("state", ["state"])
     if b:
-        _, _, a.state_step, a.state_t, arr = b
+        tab, scalar, a.state_step, a.state_t, arr = b
         a.state = arr["state"]
+        a.state_status = scalar(tab.ints("status", 0))                          # older bags: 0
     b = block("command", ["torque"])
     if b:
         _, _, a.command_step, a.command_t, arr = b
@@ -1499,6 +1504,7 @@ def _fill(a: AgentSeries, kinds: dict, agent_id: str, dropped: dict) -> None:
     if b:
         msgs, steps, t, keep, arr = b
         a.state_t, a.state_step, a.state = t[keep], steps[keep], arr["state"]
+        a.state_status = np.array([int(m.get("status", 0)) for m in sel(msgs, keep)], dtype=np.int64)  # older: 0
     b = block("command", ["torque"])
     if b:
         msgs, steps, t, keep, arr = b

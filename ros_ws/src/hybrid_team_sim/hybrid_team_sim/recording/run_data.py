@@ -30,6 +30,7 @@ class AgentSeries:
     state_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     state_step: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     state: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    state_status: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # AgentState.STATUS_*
     # /command: torques (2 or 12)
     command_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     command_step: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))

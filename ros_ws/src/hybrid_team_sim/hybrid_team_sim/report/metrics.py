@@ -639,6 +639,14 @@ def agent_attenuation(run, agent, sig, gains, cfg) -> dict:
 
 
 # ----------------------------------------------------------------------------- per agent
+def diverged_at(agent) -> float | None:
+    """The first recorded time the simulator reported the agent frozen (AgentState.STATUS_FROZEN:
+    diverged or failed, its state held; N25 (g)), or None."""
+    st = np.asarray(getattr(agent, "state_status", ()))
+    hit = np.flatnonzero(st == 1)
+    return float(np.asarray(agent.state_t)[hit[0]]) if hit.size else None
+
+
 def agent_metrics(run, agent, gains, cfg) -> dict:
     """All metrics of one agent (see `compute_metrics`)."""
     sig = agent_signals(agent)
@@ -646,7 +654,7 @@ def agent_metrics(run, agent, gains, cfg) -> dict:
     out = {"team": int(agent.team), "index": int(agent.index), "role": agent.role,
            "n_diagnostics": int(t.size), "n_states": int(np.size(agent.state_t)),
            "t_start_s": float(t[0]) if t.size else None, "t_end_s": float(t[-1]) if t.size else None,
-           "sources": sig["sources"]}
+           "sources": sig["sources"], "diverged_at_s": diverged_at(agent)}
     if pos is None or t.size == 0:
         out["available"] = False
         out["reason"] = "no diagnostics/reference to compute tracking errors from"
@@ -724,7 +732,12 @@ def _vals(d: dict, path: tuple) -> list:
     return out
 
 
-def _agg(agents: dict) -> dict:
+def _agg(all_agents: dict) -> dict:
+    """Aggregates over the agents the simulator did not freeze (a frozen agent's errors describe a
+    robot that has fallen); those are listed in `diverged`."""
+    diverged = {k: a["diverged_at_s"] for k, a in all_agents.items() if a.get("diverged_at_s") is not None}
+    agents = {k: a for k, a in all_agents.items() if k not in diverged}
+
     def mx(path):
         v = _vals(agents, path)
         return max(v) if v else None
@@ -739,7 +752,8 @@ def _agg(agents: dict) -> dict:
     below = [x["below_rho_squared"] for x in att if x.get("below_rho_squared") is not None]
     rhos = sorted({x["rho"] for x in att if x.get("rho") is not None})
     return {
-        "n_agents": len(agents), "n_with_errors": len(ok),
+        "n_agents": len(all_agents), "n_with_errors": len(ok),
+        "n_diverged": len(diverged), "diverged": diverged,
         "all_settled": bool(ok) and all(a["transient"]["settled"] for a in ok),
         "transient_time_max_s": mx(("transient", "time_s")),
         "transient_time_mean_s": mean(("transient", "time_s")),

@@ -167,8 +167,10 @@ def metrics_table(m: dict) -> list:
             continue
         ss = a["steady_state"]
         att = a.get("attenuation") or {}
+        dv = a.get("diverged_at_s")
         lines.append("| " + " | ".join([
-            aid, _f(_get(a, "transient", "time_s"), ".1f") if a["transient"]["settled"] else "not settled",
+            aid, (f"diverged at {dv:.2f} s" if dv is not None else
+                  _f(_get(a, "transient", "time_s"), ".1f") if a["transient"]["settled"] else "not settled"),
             _f(_get(ss, "position_m", "rms")), _f(_get(ss, "position_m", "peak")),
             _f(_get(ss, "heading_rad", "rms")), _f(_get(ss, "velocity", "rms")),
             _f(_get(a, "effort", "torque", "rms")),
@@ -185,6 +187,10 @@ def metrics_table(m: dict) -> list:
               f"{_f(at['rho_squared'])}, all below: {_f(at['all_below_rho_squared'])}.",
               "Heading: leader φ̃₁ (trailer), follower φ̃; velocity: leader ṽ (tractor speed error), follower "
               "planar velocity error (m/s)."]
+    if s.get("n_diverged"):
+        lines += ["", f"Diverged: {s['n_diverged']} of {s['n_agents']} agents were frozen by the simulator "
+                  "(plant.divergence_bound; their rows describe a fallen robot) and are left out of the summary: "
+                  + ", ".join(f"{k} at {v:.2f} s" for k, v in s["diverged"].items()) + "."]
     return lines
 
 
