@@ -168,3 +168,25 @@ def test_bad_inputs(leader, follower):
         leader.error_state(np.zeros(6), np.zeros(8))
     with pytest.raises(ValueError, match="e_j"):
         follower.f(np.full(36, np.nan))
+
+
+def test_leader_compiled_control_step_equals_the_composed_step(leader):
+    """design/leader_kernels.py: e_0 (43), u = K e_0 (69) and U_0 = tau_inv + tau_fb (48)-(49) in
+    one call, against error_state -> K -> torque; angles far from the reference (wrapping) too."""
+    from hybrid_team_control.design.gains import PDCLaw
+    K = PDCLaw("design/gains/leader_hinf.npz").K0
+    rng = np.random.default_rng(7)
+    for k in range(200):
+        X_r = rng.normal(0, 1, 9) * [3, 3, 3, 3, 0.3, 0.3, 0.1, 0.1, 0.1]
+        X0 = np.r_[X_r[:4] + rng.normal(0, 0.3, 4), X_r[4:6] + rng.normal(0, 0.1, 2)]
+        if k % 4 == 0:
+            X0[2:4] += 2 * np.pi * rng.integers(-2, 3, 2)       # the same pose, other turns
+        e, u, U = leader.control_step(X0, X_r, K)
+        e_ref = leader.error_state(X0, X_r)
+        u_ref = K @ e_ref
+        U_ref = leader.torque(e_ref, u_ref)
+        np.testing.assert_allclose(e, e_ref, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(u, u_ref, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(U, U_ref, rtol=1e-12, atol=1e-9)
+    with pytest.raises(FloatingPointError):
+        leader.control_step(np.r_[np.zeros(4), np.inf, 0.0], np.zeros(9), K)

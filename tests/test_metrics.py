@@ -492,3 +492,13 @@ def test_agents_the_simulator_froze_are_marked_and_left_out_of_the_summary(tmp_p
     assert s["steady_position_rms_max_m"] < 50.0 and s["all_settled"]   # the frozen agent is not in it (50.0, False with it)
     text = "\n".join(metrics_table(m))
     assert "diverged at 12.00 s" in text and "team1/follower2 at 12.00 s" in text
+    # H-infinity vs H2: an agent frozen in one run is listed, not compared
+    from hybrid_team_sim.report.metrics import compare_runs
+    from hybrid_team_sim.report.report import comparison_table
+    ok = compute_metrics(synthetic_run(T=20.0, dt=0.5, teams=1, followers=2), synthetic_gains(),
+                         {"coupling_source": "states", "step_window": [10.0, 14.0]})
+    m2 = compute_metrics(load_run(bag), synthetic_gains(), {"coupling_source": "states", "step_window": [10.0, 14.0]})
+    c = compare_runs(ok, m2)
+    assert c["summary"]["diverged"] == [bad] and c["summary"]["n_compared"] == 2
+    assert c["agents"][bad]["diverged_at_s"] == {"hinf": None, "h2": 12.0}
+    assert "H2 diverged at 12.00 s" in "\n".join(comparison_table(c))

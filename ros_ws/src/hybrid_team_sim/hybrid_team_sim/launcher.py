@@ -196,8 +196,9 @@ def launch(scenario_file, record=None, gain_kind=None, duration=None, out_dir=No
     eff.write_text(yaml.safe_dump(cfg, sort_keys=False))
     load_scenario(eff)                            # the file the nodes read is valid as written
     t0 = time.monotonic()
-    from hybrid_team_control.design.follower_kernels import warm_up
-    warm_up()          # compile once into numba's cache, not in every node at once
+    from hybrid_team_control.design import follower_kernels, leader_kernels
+    follower_kernels.warm_up()          # compile once into numba's cache, not in every node at once
+    leader_kernels.warm_up()
     if time.monotonic() - t0 > 2.0:
         log(f"launch: compiled the run-time kernels in {time.monotonic() - t0:.1f} s (cached from now on)")
     res = Launch(sc, str(eff), record, env=node_environment(localhost, domain_id), log=log).run()

@@ -33,6 +33,7 @@ from ..models.biped import S5, Biped
 from ..models.tractor_trailer import TractorTrailer
 from ..models.validation import as_vector
 from . import follower_kernels as fk
+from . import leader_kernels as lk
 
 N_REF = 9
 N_E0 = 15
@@ -71,6 +72,7 @@ class LeaderErrorSystem:
         self.n_other = n_other            # number of coupled leaders N_T - 1
         self.g = np.zeros((N_E0, 2))
         self.g[13:15] = np.eye(2)
+        self._consts = None               # leader_kernels.constants(model), on first use
 
     # ---------------------------------------------------------------- T(X_r) (35)-(36)
     @staticmethod
@@ -106,6 +108,16 @@ class LeaderErrorSystem:
         m = self.model
         tau_inv = m.inverse_dynamics(e[7:9], X0[4:6], X0[:4])
         return tau_inv + m.Bbar_inv @ (m.reduced_mass(X0[:4]) @ u)
+
+    def control_step(self, X0, X_r, K: np.ndarray):
+        """(e, u, U) of one control step with one PDC gain K (PDCLaw.single): error_state -> K ->
+        torque in one compiled call (design/leader_kernels.py). X0, X_r must be checked already."""
+        if self._consts is None:
+            self._consts = lk.constants(self.model)
+        e, u, U = np.empty(N_E0), np.empty(2), np.empty(2)
+        if not lk.control(X0, X_r, K, self._consts, e, u, U):
+            raise FloatingPointError("non-finite computed torque")
+        return e, u, U
 
     # ---------------------------------------------------------------- general form (45)/(52)
     def f(self, e) -> np.ndarray:

@@ -146,6 +146,9 @@ def main(argv=None) -> int:
         if any(c.role == "follower" for c in host.ctrl.values()):
             from ..design.follower_kernels import warm_up
             warm_up()       # compiled before READY (a cold numba cache takes seconds), not in step 0
+        if any(c.role == "leader" for c in host.ctrl.values()):
+            from ..design.leader_kernels import warm_up as warm_up_leader
+            warm_up_leader()
     except (ScenarioError, ValueError) as exc:
         print(f"agent_controller: error: {exc}", file=sys.stderr)
         node.destroy()

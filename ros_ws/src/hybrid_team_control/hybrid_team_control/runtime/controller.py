@@ -216,6 +216,8 @@ class AgentController:
             e = self.es.error_state(X, self.X_r)
             u = self.gains(self.es.feedback_state(e, t))
             U = self.es.torque(e, u, t)
+        elif self.gains.single:            # compiled path, one PDC gain
+            e, u, U = self.es.control_step(X, self.X_r, self.gains.K0)
         else:
             e = self.es.error_state(X, self.X_r)
             u = self.gains(e)

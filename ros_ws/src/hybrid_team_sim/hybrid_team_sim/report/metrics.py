@@ -860,19 +860,23 @@ def compare_runs(hinf: Mapping, h2: Mapping) -> dict:
     for aid in hinf.get("agents", {}):
         if aid not in h2.get("agents", {}):
             continue
-        row = {"role": hinf["agents"][aid]["role"]}
+        row = {"role": hinf["agents"][aid]["role"],
+               "diverged_at_s": {"hinf": hinf["agents"][aid].get("diverged_at_s"),
+                                 "h2": h2["agents"][aid].get("diverged_at_s")}}
         for key in ("position_m", "velocity", "heading_rad"):
             a, b = peak(hinf, aid, key), peak(h2, aid, key)
             row[key] = {"hinf": a, "h2": b, "ratio_hinf_over_h2": ratio(a, b)}
         rows[aid] = row
-    pos = [r["position_m"] for r in rows.values()]
+    # agents frozen in either run (a fallen robot's deviation compares nothing) are left out
+    live = {aid: r for aid, r in rows.items() if not any(v is not None for v in r["diverged_at_s"].values())}
+    pos = [r["position_m"] for r in live.values()]
     rat = [p["ratio_hinf_over_h2"] for p in pos if p["ratio_hinf_over_h2"] is not None]
-    vel = [r["velocity"]["ratio_hinf_over_h2"] for r in rows.values()
+    vel = [r["velocity"]["ratio_hinf_over_h2"] for r in live.values()
            if r["velocity"]["ratio_hinf_over_h2"] is not None]
     hv = [p["hinf"] for p in pos if p["hinf"] is not None]
     bv = [p["h2"] for p in pos if p["h2"] is not None]
     window = (hinf.get("config") or {}).get("step_window")
-    summary = {"n_agents": len(rows),
+    summary = {"n_agents": len(rows), "n_compared": len(live), "diverged": sorted(set(rows) - set(live)),
                "position_peak_max_hinf_m": max(hv) if hv else None,
                "position_peak_max_h2_m": max(bv) if bv else None,
                "position_ratio_of_max": ratio(max(hv) if hv else None, max(bv) if bv else None),

@@ -202,12 +202,16 @@ def comparison_table(c: dict, labels=("H∞", "H2")) -> list:
              "|---|---|---|---|---|---|---|"]
     for aid, r in c["agents"].items():
         p, v = r["position_m"], r["velocity"]
-        lines.append(f"| {aid} | {_f(p['hinf'])} | {_f(p['h2'])} | {_f(p['ratio_hinf_over_h2'])} | "
-                     f"{_f(v['hinf'])} | {_f(v['h2'])} | {_f(v['ratio_hinf_over_h2'])} |")
+        dv = {k: x for k, x in (r.get("diverged_at_s") or {}).items() if x is not None}
+        note = "; ".join(f"{'H∞' if k == 'hinf' else 'H2'} diverged at {x:.2f} s" for k, x in dv.items())
+        lines.append(f"| {aid} | {_f(p['hinf'])} | {_f(p['h2'])} | {note or _f(p['ratio_hinf_over_h2'])} | "
+                     f"{_f(v['hinf'])} | {_f(v['h2'])} | {'—' if note else _f(v['ratio_hinf_over_h2'])} |")
     s = c["summary"]
+    n = s.get("n_compared", s["n_agents"])
     lines += ["", f"Max over agents: H∞ {_f(s['position_peak_max_hinf_m'])} m, H2 {_f(s['position_peak_max_h2_m'])} m "
               f"(ratio {_f(s['position_ratio_of_max'])}); mean per-agent ratio {_f(s['position_ratio_mean'])}; "
-              f"H∞ smaller for {s['agents_hinf_smaller']} of {s['n_agents']} agents."]
+              f"H∞ smaller for {s['agents_hinf_smaller']} of {n} agents"
+              + (f" ({len(s['diverged'])} agents diverged in a run, left out)." if s.get("diverged") else ".")]
     return lines
 
 
