@@ -21,6 +21,9 @@ def run_inprocess(sc: Scenario, n_steps: int | None = None, gain_kind: str | Non
     ref = LeaderReference(sc.plan(), sc.control_period, int(sc.cfg["rates"]["reference_lookahead"]), n)
     ctrl = {a.agent_id: AgentController.create(a.agent_id, a.role, a.gains[kind], sc.control_period)
             for a in sc.agents}
+    from hybrid_team_control.design import follower_kernels, leader_kernels
+    follower_kernels.warm_up()        # loaded before the clock starts, as the nodes do before READY
+    leader_kernels.warm_up()
     states = {a: [sim.X[a].copy()] for a in ctrl}
     compute_us = {a: [] for a in ctrl}
     compute_cpu_us = {a: [] for a in ctrl}
