@@ -153,3 +153,34 @@ def test_biped_fast_path_is_the_rk4_loop_over_the_flow(tmp_path):
                 x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
             assert np.abs(sim.X[a.agent_id] - x).max() <= 1e-12 * max(1.0, np.abs(x).max())
     assert not sim.failed
+
+
+def test_the_simulator_node_publishes_a_frozen_agent_as_status_frozen(tmp_path, domain):
+    """SimulatorHost over real DDS in this process: the AgentState of an agent the plant froze
+    carries STATUS_FROZEN (what the recording and the report read), the others STATUS_INTEGRATED;
+    the same with per-team arrays."""
+    from hybrid_team_control.transport import qos
+    from hybrid_team_control.transport.node import create_node
+    from hybrid_team_sim.nodes.plant_simulator import SimulatorHost
+    for topics in ("per_agent", "per_team"):
+        sc = _scenario(tmp_path, processes={"topics": topics})
+        node = create_node(f"status_{topics}")
+        try:
+            sim = PlantSimulator(sc, [a.agent_id for a in sc.agents if a.team == 1])
+            host = SimulatorHost(node, sim)
+            got = []
+            if topics == "per_agent":
+                for a in sim.agents:
+                    node.create_subscription("hybrid_team_msgs/msg/AgentState", f"/{a.agent_id}/state",
+                                             got.append, qos.STATE)
+            else:
+                node.create_subscription("hybrid_team_msgs/msg/AgentStateArray", "/team1/states",
+                                         lambda m: got.extend(m.states), qos.STATE)
+            assert node.wait_for(lambda: host.state_out.matched(1), 10.0)
+            sim.failed["team1/follower2"] = "t=0.000: diverged (test)"
+            host.publish_states()
+            assert node.wait_for(lambda: len(got) == len(sim.agents), 10.0), topics
+            status = {m.agent_id: int(m.status) for m in got}
+            assert status == {a.agent_id: int(a.agent_id == "team1/follower2") for a in sim.agents}, topics
+        finally:
+            node.destroy()
