@@ -229,10 +229,14 @@ def test_encoder_is_strict_and_matches_rosbags():
     good = {"header": hdr(0), "agent_id": "x", "team": 1, "index": 0, "role": 0, "step": 1, "state": [0.0]}
     mcap_writer.serialize_cdr(st, good)
     for bad, what in (({**good, "stat": [1.0]}, "unknown field"), ({**good, "team": 70000}, "out of uint16"),
-                      ({**good, "step": 1.5}, "expected an integer"), ({**good, "state": ["a"]}, "numbers"),
+                      ({**good, "step": 1.5}, "expected an integer"), ({**good, "state": ["a"]}, "expected a number"),
                       ({**good, "agent_id": 3}, "expected a str"), ({**good, "state": 1.0}, "sequence")):
         with pytest.raises(CdrEncodeError, match=what):
             mcap_writer.serialize_cdr(st, bad)
+    with pytest.raises(CdrEncodeError, match=r"AgentState\.header\.frame: unknown field"):
+        mcap_writer.serialize_cdr(st, {**good, "header": {"frame": "world"}})
+    with pytest.raises(CdrEncodeError, match=r"FormationReference\.offsets\[1\]\.offst: unknown field"):
+        mcap_writer.serialize_cdr(typ, {"offsets": [{"agent_id": "a"}, {"agent_id": "b", "offst": [1.0]}]})
 
 
 def test_writer_errors_raise_and_close_is_idempotent(tmp_path):

@@ -1022,6 +1022,30 @@ def message_class(type_name: str):
     return _generated_once(_classes, type_name, _build_class)
 
 
+def from_mapping(type_name: str, d, where: str | None = None):
+    """Nested mapping (dicts for nested messages, lists of dicts for their sequences) -> light
+    message of `type_name`; a key the type does not have raises CdrError naming the field; missing
+    keys keep their defaults; values are left as given, for the codec to check when it encodes."""
+    mdef = msg_defs.load(type_name)
+    where = where or mdef.type_name.split("/")[-1]
+    msg = message_class(mdef.type_name)()
+    fields = {f.name: f for f in mdef.fields}
+    for key, value in d.items():
+        f = fields.get(key)
+        if f is None:
+            raise CdrError(f"{where}.{key}: unknown field (fields: {', '.join(fields)})")
+        if not f.is_primitive:
+            if f.is_array:
+                if isinstance(value, (str, bytes, Mapping)) or not hasattr(value, "__iter__"):
+                    raise CdrError(f"{where}.{key}: expected a sequence of {f.type}, got {type(value).__name__}")
+                value = [from_mapping(f.type, v, f"{where}.{key}[{i}]") if isinstance(v, Mapping) else v
+                         for i, v in enumerate(value)]
+            elif isinstance(value, Mapping):
+                value = from_mapping(f.type, value, f"{where}.{key}")
+        setattr(msg, key, value)
+    return msg
+
+
 def codec(type_name: str) -> Codec:
     """The Codec of 'pkg/msg/Name' (or 'pkg/Name'), generated once."""
     return _generated_once(_codecs, type_name, Codec)

@@ -7,9 +7,10 @@
 * channel message encoding `cdr`, channel metadata `offered_qos_profiles` (rosbag2's YAML, the
   strings form of metadata version 9 that Jazzy writes), so `ros2 bag play` re-offers e.g.
   transient-local durability for /formation/reference;
-* message data = CDR little-endian with the `00 01 00 00` encapsulation header, produced by a
-  strict encoder compiled from the parsed `.msg` fields (unknown fields, wrong types, integers out
-  of range and over-long bounded sequences raise `CdrEncodeError` instead of being coerced or cut).
+* message data = CDR little-endian with the `00 01 00 00` encapsulation header, produced by the
+  transport's codec generated from the same `.msg` files (transport/cdr.py; unknown fields, wrong
+  types, integers out of range and over-long bounded sequences raise `CdrEncodeError` instead of
+  being coerced or cut).
 
 Crash safety: messages go into chunks; a chunk is written to the file (unbuffered `os.write`) as
 soon as it exceeds `chunk_size` bytes or its oldest message is older than `flush_interval_s`, so a
@@ -21,19 +22,15 @@ writes); encoding errors raise before anything is added.  `close()` is idempoten
 """
 from __future__ import annotations
 
-import math
 import numbers
 import os
-import struct
 import threading
 import time
 import warnings
 from collections.abc import Mapping
 from pathlib import Path
 
-import numpy as np
-
-from hybrid_team_control.transport import msg_defs
+from hybrid_team_control.transport import cdr, msg_defs
 
 try:                                   # the mcap package compresses zstd chunks with `zstandard`
     import zstandard as _zstandard     # noqa: F401
@@ -90,273 +87,22 @@ def default_qos_yaml(topic: str) -> str:
 
 
 # ----------------------------------------------------------------------------------------------
-# CDR encoder compiled from msg_defs
+# CDR: the transport's codec (transport/cdr.py), the same bytes the DDS backend sends
 # ----------------------------------------------------------------------------------------------
-_SCALAR = {  # type -> (struct format, size, numpy dtype, kind)
-    "bool": ("<?", 1, np.bool_, "b"),
-    "byte": ("<B", 1, np.uint8, "i"), "char": ("<B", 1, np.uint8, "i"),
-    "uint8": ("<B", 1, np.uint8, "i"), "int8": ("<b", 1, np.int8, "i"),
-    "uint16": ("<H", 2, np.uint16, "i"), "int16": ("<h", 2, np.int16, "i"),
-    "uint32": ("<I", 4, np.uint32, "i"), "int32": ("<i", 4, np.int32, "i"),
-    "uint64": ("<Q", 8, np.uint64, "i"), "int64": ("<q", 8, np.int64, "i"),
-    "float32": ("<f", 4, np.float32, "f"), "float64": ("<d", 8, np.float64, "f"),
-}
-_U32 = struct.Struct("<I")
-
-
-def _pad(buf: bytearray, size: int) -> None:
-    rem = (len(buf) - 4) % size           # alignment is relative to the end of the 4-byte header
-    if rem:
-        buf.extend(b"\0" * (size - rem))
-
-
-def _get(value, name):
-    if type(value) is dict or isinstance(value, Mapping):
-        return value.get(name)
-    return getattr(value, name, None)
-
-
-def _scalar_check(ftype: str):
-    fmt, size, dtype, kind = _SCALAR[ftype]
-    if kind == "f":
-        def check(v, where):
-            if type(v) is float and ftype == "float64":
-                return v
-            if isinstance(v, bool) or not isinstance(v, numbers.Real):
-                raise CdrEncodeError(f"{where}: expected a number for {ftype}, got {type(v).__name__}")
-            v = float(v)
-            if ftype == "float32" and math.isfinite(v) and abs(v) > 3.4028234663852886e38:
-                raise CdrEncodeError(f"{where}: {v} out of float32 range")
-            return v
-    elif kind == "b":
-        def check(v, where):
-            if isinstance(v, (bool, np.bool_)) or (isinstance(v, numbers.Integral) and int(v) in (0, 1)):
-                return bool(v)
-            raise CdrEncodeError(f"{where}: expected a bool, got {v!r}")
-    else:
-        info = np.iinfo(dtype)
-        lo, hi = int(info.min), int(info.max)
-
-        def check(v, where):
-            if type(v) is int and lo <= v <= hi:
-                return v
-            if not isinstance(v, numbers.Integral):
-                raise CdrEncodeError(f"{where}: expected an integer for {ftype}, got {v!r}")
-            v = int(v)
-            if not lo <= v <= hi:
-                raise CdrEncodeError(f"{where}: {v} out of {ftype} range [{lo}, {hi}]")
-            return v
-    return check
-
-
-def _default_scalar(f: msg_defs.Field):
-    if f.default is not None and not f.is_array:
-        return msg_defs._parse_constant(f.type, f.default, f.name)
-    if f.type in ("string", "wstring"):
-        return ""
-    if f.type == "bool":
-        return False
-    return 0.0 if _SCALAR[f.type][3] == "f" else 0
-
-
-def _default_array(f: msg_defs.Field):
-    if f.default is not None:
-        import ast
-        try:
-            return list(ast.literal_eval(f.default))
-        except (ValueError, SyntaxError):
-            raise CdrEncodeError(f"{f.name}: cannot parse default {f.default!r}") from None
-    return [] if f.array_size is None else None      # fixed arrays: zeros / empty strings
-
-
-def _check_len(f, n, where):
-    if f.array_size is not None and n != f.array_size:
-        raise CdrEncodeError(f"{where}: expected exactly {f.array_size} elements, got {n}")
-    if f.upper_bound is not None and n > f.upper_bound:
-        raise CdrEncodeError(f"{where}: {n} elements exceed the bound {f.upper_bound}")
-
-
-def _string_writer(where_type: str):
-    def write(buf, v, where):
-        if not isinstance(v, str):
-            raise CdrEncodeError(f"{where}: expected a str, got {type(v).__name__}")
-        data = v.encode("utf-8")
-        if b"\0" in data:
-            raise CdrEncodeError(f"{where}: strings may not contain NUL")
-        _pad(buf, 4)
-        buf += _U32.pack(len(data) + 1)
-        buf += data
-        buf += b"\0"
-    return write
-
-
-def _field_writer(f: msg_defs.Field, encoders: dict):
-    """(buf, value-or-None, where) -> None for one field."""
-    if f.type == "wstring":
-        raise CdrEncodeError(f"field {f.name}: wstring is not supported")
-    if not f.is_primitive:                                  # nested message(s)
-        sub = _compile(f.type, encoders)
-        if not f.is_array:
-            def write(buf, v, where):
-                sub(buf, {} if v is None else v, where)
-            return write
-
-        def write(buf, v, where):
-            items = [] if v is None else v
-            if isinstance(items, (str, bytes, Mapping)):
-                raise CdrEncodeError(f"{where}: expected a sequence of {f.type}")
-            items = list(items)
-            if f.array_size is not None and v is None:
-                items = [{}] * f.array_size
-            _check_len(f, len(items), where)
-            if f.array_size is None:
-                _pad(buf, 4)
-                buf += _U32.pack(len(items))
-            for i, item in enumerate(items):
-                sub(buf, item, f"{where}[{i}]")
-        return write
-
-    if f.type == "string":
-        swrite = _string_writer(f.type)
-        if not f.is_array:
-            default = _default_scalar(f)
-
-            def write(buf, v, where):
-                swrite(buf, default if v is None else v, where)
-            return write
-
-        def write(buf, v, where):
-            items = _default_array(f) if v is None else v
-            if items is None:
-                items = [""] * f.array_size
-            if isinstance(items, (str, bytes)):
-                raise CdrEncodeError(f"{where}: expected a sequence of strings")
-            items = list(items)
-            _check_len(f, len(items), where)
-            if f.array_size is None:
-                _pad(buf, 4)
-                buf += _U32.pack(len(items))
-            for i, item in enumerate(items):
-                swrite(buf, item, f"{where}[{i}]")
-        return write
-
-    fmt, size, dtype, kind = _SCALAR[f.type]
-    check = _scalar_check(f.type)
-    st = struct.Struct(fmt)
-    if not f.is_array:
-        default = _default_scalar(f)
-
-        def write(buf, v, where):
-            v = check(default if v is None else v, where)
-            _pad(buf, size)
-            buf += st.pack(v)
-        return write
-
-    le = np.dtype(dtype).newbyteorder("<")
-    info = np.iinfo(dtype) if kind == "i" else None
-
-    def write(buf, v, where):
-        if v is None:
-            v = _default_array(f)
-            if v is None:
-                v = np.zeros(f.array_size, dtype=dtype)
-        if type(v) is np.ndarray and v.ndim == 1 and v.dtype == dtype and v.size:
-            arr = v                                  # fast path: already the right array
-        elif isinstance(v, (bytes, bytearray, memoryview)) and size == 1 and kind == "i":
-            arr = np.frombuffer(bytes(v), dtype=np.uint8)
-        elif isinstance(v, (str, Mapping)) or np.isscalar(v):
-            raise CdrEncodeError(f"{where}: expected a sequence of {f.type}, got {type(v).__name__}")
-        else:
-            try:
-                arr = np.asarray(v)
-            except (ValueError, TypeError) as exc:
-                raise CdrEncodeError(f"{where}: not an array of {f.type}: {exc}") from None
-            if arr.ndim != 1:
-                if arr.size == 0:
-                    arr = arr.reshape(0)
-                else:
-                    raise CdrEncodeError(f"{where}: expected a 1-D sequence, got shape {arr.shape}")
-            if arr.size == 0:
-                arr = arr.astype(dtype)
-            elif kind == "f":
-                if arr.dtype.kind not in "fiu":
-                    raise CdrEncodeError(f"{where}: expected numbers for {f.type}[], got {arr.dtype}")
-            elif kind == "i":
-                if arr.dtype.kind not in "iu" and not (arr.dtype.kind == "b" and size == 1):
-                    raise CdrEncodeError(f"{where}: expected integers for {f.type}[], got {arr.dtype}")
-                if arr.dtype.kind in "iu" and (int(arr.min()) < info.min or int(arr.max()) > info.max):
-                    raise CdrEncodeError(f"{where}: values out of {f.type} range")
-            else:  # bool
-                if arr.dtype.kind == "b":
-                    pass
-                elif arr.dtype.kind in "iu" and np.isin(arr, (0, 1)).all():
-                    pass
-                else:
-                    raise CdrEncodeError(f"{where}: expected bools for bool[], got {arr.dtype}")
-        n = int(arr.shape[0])
-        _check_len(f, n, where)
-        if f.array_size is None:
-            _pad(buf, 4)
-            buf += _U32.pack(n)
-        if n:
-            _pad(buf, size)
-            if f.type == "float32":
-                with np.errstate(over="ignore"):
-                    out = arr.astype(le)
-                if not np.array_equal(np.isinf(out), np.isinf(arr.astype(np.float64))):
-                    raise CdrEncodeError(f"{where}: values out of float32 range")
-            else:
-                out = arr.astype(le, copy=False)
-            buf += out.tobytes()
-    return write
-
-
-def _compile(type_name: str, encoders: dict):
-    type_name = msg_defs.normalize(type_name)
-    if type_name in encoders:
-        return encoders[type_name]
-    mdef = msg_defs.load(type_name)
-    names = frozenset(f.name for f in mdef.fields)
-    writers = []
-
-    def encode(buf, value, where):
-        if type(value) is dict or isinstance(value, Mapping):
-            extra = set(value) - names
-            if extra:
-                raise CdrEncodeError(f"{where}: unknown field(s) {sorted(extra)} for {type_name} "
-                                     f"(fields: {[f.name for f in mdef.fields]})")
-        elif (value is None or isinstance(value, (str, bytes, numbers.Number))
-              or (names and not any(hasattr(value, n) for n in names))):
-            raise CdrEncodeError(f"{where}: expected a {type_name} mapping, got {type(value).__name__}")
-        if not writers:                                 # empty message: rosidl adds one uint8
-            buf += b"\0"
-        for name, w in writers:
-            w(buf, _get(value, name), f"{where}.{name}")
-
-    encoders[type_name] = encode                        # before fields: recursive types
-    for f in mdef.fields:
-        writers.append((f.name, _field_writer(f, encoders)))
-    return encode
-
-
-_ENCODERS: dict = {}
-_ENCODERS_LOCK = threading.Lock()
-
-
 def cdr_encoder(type_name: str):
-    """A function message (dict or object with the fields as attributes) -> CDR bytes."""
+    """A function message (dict, or object with the fields as attributes) -> CDR bytes (header,
+    padded to 4 like the DDS wire). A dict with a key the type does not have, a value of the
+    wrong kind, an integer out of range or an over-long bounded sequence raises CdrEncodeError
+    naming the field; nothing is coerced or cut."""
     type_name = msg_defs.normalize(type_name)
-    with _ENCODERS_LOCK:
-        enc = _compile(type_name, _ENCODERS)
-    short = type_name.split("/")[-1]
+    codec = cdr.codec(type_name)
 
     def serialize(message) -> bytes:
-        buf = bytearray(CDR_LE_HEADER)
-        enc(buf, message, short)
-        rem = (len(buf) - 4) % 4                        # pad to 4 bytes like the DDS wire does
-        if rem:
-            buf.extend(b"\0" * (4 - rem))
-        return bytes(buf)
+        try:
+            msg = cdr.from_mapping(type_name, message) if isinstance(message, Mapping) else message
+            return codec.encode(msg, True)
+        except cdr.CdrError as exc:
+            raise CdrEncodeError(str(exc)) from None
     return serialize
 
 
