@@ -134,6 +134,10 @@ def test_node_set_groups_teams_per_simulator_and_counts_state_readers(tmp_path):
     assert "--teams" in rec.arguments and "--agents" not in rec.arguments
     one = load_scenario(_scenario(tmp_path, "h", "per_agent", simulators="per_team"))
     assert simulator_groups(one) == [[1], [2]] and state_readers(one, record=True) == "2"
+    from hybrid_team_sim.nodes.plant_simulator import _readers      # what the simulator parses
+    assert _readers("2") == 2 and _readers("1=3,2=3") == {1: 3, 2: 3}
+    with pytest.raises(ValueError, match="--expected-readers '1=x'"):
+        _readers("1=x")
 
 
 def test_a_malformed_array_element_is_dropped_and_counted_the_others_are_used(tmp_path, monkeypatch):

@@ -219,13 +219,16 @@ class SimulatorHost:
 def _readers(value):
     """--expected-readers: 'N' -> N; 'i=N,j=M' -> {i: N, j: M}."""
     text = str(value)
-    if "=" not in text:
-        return int(text)
-    out = {}
-    for part in text.split(","):
-        team, _, n = part.partition("=")
-        out[int(team)] = int(n)
-    return out
+    try:
+        if "=" not in text:
+            return int(text)
+        out = {}
+        for part in text.split(","):
+            team, _, n = part.partition("=")
+            out[int(team)] = int(n)
+        return out
+    except ValueError:
+        raise ValueError(f"--expected-readers {text!r}: expected a count N or per team 'i=N,j=M'") from None
 
 
 def _wait_start_line(timeout: float) -> bool:
