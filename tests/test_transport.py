@@ -444,26 +444,3 @@ def test_ros_args_params_file_and_remaps(tmp_path):
     name, ns, params = node_mod.parse_ros_args(argv, "ctrl", "")
     assert (name, ns) == ("ctrl", "/team2")
     assert params == {"rate": 50, "gains.kp": 1.0, "x": True}
-
-
-def test_a_polled_subscription_does_not_wake_spin_once_and_take_delivers(domain):
-    """create_subscription(polled=True) (the simulators' cross-team leader states): spin_once is
-    neither woken nor runs its callback; take() runs it on what arrived, in order."""
-    node = create_node("polled", args=[])
-    try:
-        S = node.message_type("hybrid_team_msgs/msg/AgentState")
-        pub = node.create_publisher("hybrid_team_msgs/msg/AgentState", "/polled/state")
-        woken, polled = [], []
-        node.create_subscription("hybrid_team_msgs/msg/AgentState", "/other/state", woken.append)
-        sub = node.create_subscription("hybrid_team_msgs/msg/AgentState", "/polled/state", polled.append,
-                                       polled=True)
-        assert node.wait_for(lambda: pub.matched_count() == 1, 10.0)
-        for k in range(3):
-            pub.publish(S(agent_id="a", step=k, state=[float(k)]))
-        t0 = time.monotonic()
-        assert node.spin_once(0.3) == 0 and not polled and not woken
-        assert time.monotonic() - t0 >= 0.25                          # it waited: nothing woke it
-        assert sub.take() == 3 and [m.step for m in polled] == [0, 1, 2]
-        assert sub.take() == 0
-    finally:
-        node.destroy()

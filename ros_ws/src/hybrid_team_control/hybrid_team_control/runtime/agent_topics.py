@@ -102,30 +102,20 @@ class Inbox:
     says — the callback checks it; per_team: each element of the team's array whose agent_id is
     in `agent_ids`; other elements are counted in `foreign`), then `after_batch()`."""
 
-    def __init__(self, node, kind: str, agent_ids, per_team: bool, qos, callback, after_batch=None,
-                 polled: bool = False):
+    def __init__(self, node, kind: str, agent_ids, per_team: bool, qos, callback, after_batch=None):
         msg_type, _, array_type, field = KINDS[kind]
         self.callback, self.after_batch = callback, after_batch or (lambda: None)
-        # polled (DDS backend): spin_once is not woken by these topics; `poll()` takes them
-        self.node, self.polled = node, bool(polled) and getattr(node, "backend", "") == "dds"
-        extra = {"polled": True} if self.polled else {}
         self.wanted = set(agent_ids)
         self.foreign = 0
         self.subs = []
         if per_team:
             for i in sorted({team_of(a) for a in agent_ids}):
                 self.subs.append(node.create_subscription(
-                    array_type, f"/team{i}/{field}", lambda m, f=field: self._on_array(getattr(m, f)), qos, **extra))
+                    array_type, f"/team{i}/{field}", lambda m, f=field: self._on_array(getattr(m, f)), qos))
         else:
             for a in agent_ids:
                 self.subs.append(node.create_subscription(
-                    msg_type, topic_of(kind, a, False), lambda m, a=a: self._on_one(a, m), qos, **extra))
-
-    def poll(self) -> int:
-        """Take what has arrived (polled), or let the node run ready callbacks (not polled)."""
-        if not self.polled:
-            return self.node.spin_once(0.0)
-        return sum(s.take() for s in self.subs)
+                    msg_type, topic_of(kind, a, False), lambda m, a=a: self._on_one(a, m), qos))
 
     def _on_one(self, agent_id, msg) -> None:
         self.callback(agent_id, msg)

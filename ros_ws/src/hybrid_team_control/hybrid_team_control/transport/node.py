@@ -413,14 +413,8 @@ class DdsNode:
         self._pubs.append(pub)
         return pub
 
-    def create_subscription(self, type_name, topic: str, callback, qos=qos_mod.STATE, raw: bool = False,
-                            polled: bool = False) -> DdsSubscription:
-        """polled=True: not woken for (spin_once does not wait on it); the owner calls its
-        take() when it wants the samples — fewer wake-ups for data needed only at one point."""
+    def create_subscription(self, type_name, topic: str, callback, qos=qos_mod.STATE, raw: bool = False) -> DdsSubscription:
         sub = DdsSubscription(self, _type_name(type_name), self.resolve_topic(topic), callback, qos, raw)
-        if polled:
-            self._subs.append(sub)
-            return sub
         self._waitset.attach(sub._cond)
         # the waitset reports a triggered condition by its attach argument (the address of the
         # c_int cyclonedds attached it with): map it back to the subscription's take
@@ -452,7 +446,7 @@ class DdsNode:
         run the callbacks of all ready subscriptions and due timers. Returns how many ran."""
         deadline = math.inf if timeout_sec is None else time.monotonic() + max(0.0, timeout_sec)
         ws, xs, by_attach = self._waitset, self._triggered, self._take_by_attach
-        n = len(by_attach)                      # the attached subscriptions (not the polled ones)
+        n = len(self._subs)
         while True:
             now = time.monotonic()
             limit = min([deadline] + [t.next for t in self._timers if not t.cancelled])
@@ -558,9 +552,7 @@ class RclpyNode:
         return _RclpyPublisher(self._node.create_publisher(
             self.message_type(type_name), topic, qos_mod.to_rclpy(qos)))
 
-    def create_subscription(self, type_name, topic: str, callback, qos=qos_mod.STATE, raw: bool = False,
-                            polled: bool = False):
-        # polled: ignored — rclpy's executor runs every subscription's callbacks in spin_once
+    def create_subscription(self, type_name, topic: str, callback, qos=qos_mod.STATE, raw: bool = False):
         return _RclpySubscription(self._node.create_subscription(
             self.message_type(type_name), topic, self._counted(callback), qos_mod.to_rclpy(qos), raw=raw))
 

@@ -61,9 +61,7 @@ class SimulatorHost:
         # topics even when the team's states are batched, so that a simulator receives the few
         # states it needs, not every other team's whole array (N27)
         ext, shared = sim.needs_external(), sim.needed_elsewhere()
-        # polled: the leaders' states arrive one by one from every other simulator while this one
-        # waits for its commands; taken when the commands are in, not one wake-up each (N27)
-        self.ext_in = Inbox(node, "state", ext, False, qos.STATE, self.on_external, polled=True) if ext else None
+        self.ext_in = Inbox(node, "state", ext, False, qos.STATE, self.on_external) if ext else None
         self.shared_out = Outbox(node, "state", shared, False, qos.STATE) if per_team and shared else None
         self.shared_agents = [a for a in sim.agents if a.agent_id in shared]
 
@@ -151,20 +149,9 @@ class SimulatorHost:
             exo, queue = self.injected()
         t_inj = time.perf_counter() - t1
         deadline = time.monotonic() + timeout if wall_deadline is None else wall_deadline
-        def commands_in():
-            return len(self.cmd) + len(self.cut - set(self.cmd)) >= want
-
-        def external_in():
-            return all(sim.k in self.ext.get(e, {}) for e in need_ext)
-        while time.monotonic() < deadline:
-            if commands_in():
-                if not need_ext:
-                    break
-                self.ext_in.poll()
-                if external_in():
-                    break
-                time.sleep(0.0002)     # the other simulators' leader states of this step are on their way
-                continue
+        def complete():
+            return len(self.cmd) + len(self.cut - set(self.cmd)) >= want and all(sim.k in self.ext.get(e, {}) for e in need_ext)
+        while not complete() and time.monotonic() < deadline:
             if queue:                  # commands that are in first, then a few ground-truth messages
                 self.node.spin_once(0.0)
                 for aid, msg in queue[:3]:
@@ -174,8 +161,6 @@ class SimulatorHost:
                     self.inj_out.flush()
             else:
                 self.node.spin_once(min(0.05, max(0.0, deadline - time.monotonic())))
-        if self.ext_in is not None:
-            self.ext_in.poll()
         for aid, msg in queue:
             self.inj_out.put(aid, msg)
         self.inj_out.flush()
