@@ -184,3 +184,29 @@ def test_the_simulator_node_publishes_a_frozen_agent_as_status_frozen(tmp_path, 
             assert status == {a.agent_id: int(a.agent_id == "team1/follower2") for a in sim.agents}, topics
         finally:
             node.destroy()
+
+
+def test_ground_truth_is_built_only_for_subscribed_topics(tmp_path, domain, monkeypatch):
+    """The injected terms of an agent nobody subscribes to are not built (N27 (d)); once a
+    subscriber is matched they are, for that agent only; the exogenous terms are drawn either way."""
+    from hybrid_team_control.runtime.agent_topics import Outbox
+    from hybrid_team_control.transport import qos
+    from hybrid_team_control.transport.node import create_node
+    from hybrid_team_sim.nodes.plant_simulator import SimulatorHost
+    monkeypatch.setattr(Outbox, "SUBSCRIBED_RECHECK_S", 0.0)
+    sc = _scenario(tmp_path)
+    node = create_node("ground_truth")
+    try:
+        sim = PlantSimulator(sc, [a.agent_id for a in sc.agents if a.team == 1])
+        host = SimulatorHost(node, sim)
+        exo, msgs = host.injected()
+        assert len(exo) == len(sim.agents) and msgs == []
+        got = []
+        node.create_subscription("hybrid_team_msgs/msg/InjectedTerms", "/team1/follower1/injected",
+                                 got.append, qos.STATE)
+        assert node.wait_for(lambda: host.inj_out.subscribed("team1/follower1"), 10.0)
+        exo, msgs = host.injected()
+        assert [aid for aid, _ in msgs] == ["team1/follower1"]
+        np.testing.assert_array_equal(msgs[0][1].coupling, exo["team1/follower1"][1])
+    finally:
+        node.destroy()
