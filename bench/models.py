@@ -1,4 +1,4 @@
-"""Model micro-benchmarks: microseconds per call of f_0, f_j, ID_t, ID_R, biped forward dynamics and RK4 step.
+"""Model micro-benchmarks: microseconds per call of f_0, f_j, ID_t, ID_R, the leader's control step, biped forward dynamics and RK4 step.
 
     .venv/bin/python bench/models.py [--calls 10000]
 
@@ -90,10 +90,27 @@ def main(argv=None) -> int:
     w27 = [0.1 * rng.normal(size=27) for _ in range(K)]
     qdd_out = np.empty(12)
     h = 0.005
+    # the leader's control step: error state (43) -> u = K e -> U = tau_inv + tau_fb (48)-(49)
+    from hybrid_team_control.design.error_system import LeaderErrorSystem
+    from hybrid_team_control.design.gains import PDCLaw
+    from pathlib import Path
+    les = LeaderErrorSystem(tt)
+    K0 = PDCLaw(Path(__file__).resolve().parents[1] / "design/gains/leader_hinf.npz").K0
+    xr = [np.r_[x[:4] + rng.uniform(-0.2, 0.2, 4), x[4:6] + rng.uniform(-0.1, 0.1, 2), rng.uniform(-0.1, 0.1, 3)]
+          for x in x0]
+
+    def leader_step_composed(x, r):
+        e = les.error_state(x, r)
+        u = K0 @ e
+        return les.torque(e, u)
 
     cases = [
         ("leader f_0 (25)", tt.f, [(x,) for x in x0]),
         ("leader ID_t (13)", tt.inverse_dynamics, [(a, x[4:], x[:4]) for a, x in zip(acc2, x0)]),
+        ("leader control step, composed in Python (error_state, K, torque)", leader_step_composed,
+         list(zip(x0, xr))),
+        ("leader control step, compiled (LeaderErrorSystem.control_step)",
+         lambda x, r: les.control_step(x, r, K0), list(zip(x0, xr))),
         ("biped f_j (26)", bp.f, [(x,) for x in xj]),
         ("biped ID_R (22)", bp.inverse_dynamics, [(a, x[15:], x[:12]) for a, x in zip(acc12, xj)]),
         ("biped forward dynamics, true plant (26) with torque", bp_true.dynamics,
@@ -128,6 +145,8 @@ def main(argv=None) -> int:
     print(f"ratio f_j / bare ABA: {results['biped f_j (26)'] / results['  kernel: pinocchio.aba (joint space)']:.1f}x")
     print(f"ratio compiled forward dynamics / bare ABA: "
           f"{results['  kernel: compiled forward dynamics (CRBA+RNEA+Cholesky)'] / results['  kernel: pinocchio.aba (joint space)']:.2f}x")
+    print(f"speed-up of the leader control step: "
+          f"{results['leader control step, composed in Python (error_state, K, torque)'] / results['leader control step, compiled (LeaderErrorSystem.control_step)']:.1f}x")
     print(f"speed-up of the RK4 step per biped: {results['biped RK4 step, Python loop over the pin.aba flow (before)'] / results['biped RK4 step, fused compiled call (Biped.rk4_step)']:.1f}x")
     return 0
 
