@@ -113,6 +113,15 @@ def _flatten(d: dict, prefix: str = "") -> dict:
     return out
 
 
+def split_ros_args(argv) -> tuple:
+    """(the program's own arguments, the `--ros-args ...` tail) of a command line (no program name)."""
+    argv = list(argv)
+    if "--ros-args" not in argv:
+        return argv, []
+    i = argv.index("--ros-args")
+    return argv[:i], argv[i:]
+
+
 def parse_ros_args(argv, node_name: str, namespace: str):
     """(name, namespace, parameter overrides) from the `--ros-args` sections of argv, as rcl reads
     them: `-p/--param n:=v`, `--params-file f`, `-r/--remap [node:]__node|__ns:=v`."""

@@ -102,9 +102,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    ros_args = argv[argv.index("--ros-args"):] if "--ros-args" in argv else []
-    own = argv[:argv.index("--ros-args")] if ros_args else argv
+    from hybrid_team_control.transport.node import split_ros_args
+    own, ros_args = split_ros_args(sys.argv[1:] if argv is None else argv)
     ns = build_parser().parse_args(own)
     from ..recording.bag import BagError
     try:
