@@ -174,3 +174,52 @@ def test_a_malformed_array_element_is_dropped_and_counted_the_others_are_used(tm
         assert diag[-1].dropped_inputs >= 1, aid                     # each bad element counted
         assert diag[-1].step >= 399, aid                             # and it kept controlling
     assert view["/team1/leader/diagnostics"][-1].dropped_inputs == 0  # the rest of the team unaffected
+
+
+def test_inbox_and_outbox_batch_per_team_and_pass_per_agent_messages_through():
+    """runtime.agent_topics without DDS (a recording fake node): per_team, the Outbox collects one
+    array per team until flush (stamped like its last element); the Inbox hands each element of a
+    team's array to the per-agent callback, counting elements of agents not hosted here or on the
+    wrong team's topic as foreign, then after_batch once; per_agent both pass messages through."""
+    from types import SimpleNamespace as NS
+    from hybrid_team_control.runtime.agent_topics import Inbox, Outbox, team_of, topic_of
+
+    class FakeNode:
+        backend = "fake"
+
+        def __init__(self):
+            self.pubs, self.subs = {}, {}
+
+        def message_type(self, type_name):
+            return lambda **kw: NS(type=type_name, **kw)
+
+        def create_publisher(self, type_name, topic, qos):
+            sent = []
+            self.pubs[topic] = sent
+            return NS(publish=sent.append, matched_count=lambda: 1)
+
+        def create_subscription(self, type_name, topic, callback, qos):
+            self.subs[topic] = callback
+            return NS(matched_count=lambda: 1)
+
+    node = FakeNode()
+    ids = ["team1/leader", "team1/follower1", "team2/follower1"]
+    out = Outbox(node, "command", ids, True, None)
+    assert sorted(node.pubs) == ["/team1/commands", "/team2/commands"]
+    for k, aid in enumerate(ids):
+        out.put(aid, NS(agent_id=aid, header=f"h{k}"))
+    assert not any(node.pubs.values()) and out.flush() == 2 and out.flush() == 0
+    (a1,), (a2,) = node.pubs["/team1/commands"], node.pubs["/team2/commands"]
+    assert [m.agent_id for m in a1.commands] == ids[:2] and a1.header == "h1" and a2.header == "h2"
+    got, batches = [], []
+    inbox = Inbox(node, "state", ["team1/follower1", "team2/follower1"], True, None,
+                  lambda aid, m: got.append((aid, m.step)), after_batch=lambda: batches.append(len(got)))
+    node.subs["/team1/states"](NS(states=[NS(agent_id="team1/leader", step=3), NS(agent_id="team1/follower1", step=3),
+                                          NS(agent_id="team2/follower1", step=3)]))   # the last on the wrong topic
+    assert got == [("team1/follower1", 3)] and batches == [1] and inbox.foreign == 2
+    flat = Outbox(node, "command", ["team1/leader"], False, None)
+    flat.put("team1/leader", NS(agent_id="team1/leader"))
+    assert len(node.pubs["/team1/leader/command"]) == 1 and flat.flush() == 0
+    assert team_of("team12/follower3") == 12 and topic_of("diagnostics", "team2/leader", True) == "/team2/diagnostics"
+    with pytest.raises(ValueError, match="team<i>"):
+        team_of("robot7")

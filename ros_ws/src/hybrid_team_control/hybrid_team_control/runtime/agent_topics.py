@@ -99,19 +99,19 @@ class Outbox:
 class Inbox:
     """One kind of per-agent message arriving at a node, for the agents `agent_ids`:
     `callback(agent_id, msg)` per message (per_agent: the topic's agent, whatever msg.agent_id
-    says — the callback checks it; per_team: each element of the team's array whose agent_id is
-    in `agent_ids`; other elements are counted in `foreign`), then `after_batch()`."""
+    says — the callback checks it; per_team: each element of team i's array whose agent_id is one
+    of `agent_ids` in team i; other elements are counted in `foreign`), then `after_batch()`."""
 
     def __init__(self, node, kind: str, agent_ids, per_team: bool, qos, callback, after_batch=None):
         msg_type, _, array_type, field = KINDS[kind]
         self.callback, self.after_batch = callback, after_batch or (lambda: None)
-        self.wanted = set(agent_ids)
         self.foreign = 0
         self.subs = []
         if per_team:
             for i in sorted({team_of(a) for a in agent_ids}):
+                wanted_i = {a for a in agent_ids if team_of(a) == i}      # an element on the wrong team's topic is foreign
                 self.subs.append(node.create_subscription(
-                    array_type, f"/team{i}/{field}", lambda m, f=field: self._on_array(getattr(m, f)), qos))
+                    array_type, f"/team{i}/{field}", lambda m, f=field, w=wanted_i: self._on_array(getattr(m, f), w), qos))
         else:
             for a in agent_ids:
                 self.subs.append(node.create_subscription(
@@ -121,8 +121,8 @@ class Inbox:
         self.callback(agent_id, msg)
         self.after_batch()
 
-    def _on_array(self, items) -> None:
-        wanted, callback = self.wanted, self.callback
+    def _on_array(self, items, wanted) -> None:
+        callback = self.callback
         for m in items:
             aid = getattr(m, "agent_id", None)
             if aid in wanted:
