@@ -238,6 +238,31 @@ class _Scan:
     problem: str = ""
 
 
+def _walk_records(data: bytes, out, record) -> None:
+    """The top-level records of an MCAP file's bytes, after the magic: `record(opcode, body_start,
+    body_end)` for each (True: stop, e.g. at the footer). A torn record (the file cut inside it)
+    or one `record` fails on (complete length, corrupt content) ends the walk with out.torn = 1
+    and out.problem saying why: the rule both scanners share."""
+    pos = 8
+    while pos < len(data):
+        if pos + 9 > len(data):
+            out.torn, out.problem = 1, "torn record header at the end"
+            return
+        opcode = data[pos]
+        (length,) = struct.unpack_from("<Q", data, pos + 1)
+        body_start, body_end = pos + 9, pos + 9 + length
+        if body_end > len(data):
+            out.torn, out.problem = 1, f"record (opcode 0x{opcode:02x}) cut off at the end"
+            return
+        try:
+            if record(opcode, body_start, body_end):
+                return
+        except Exception as exc:        # a complete-length but corrupt record: stop there
+            out.torn, out.problem = 1, f"corrupt record (opcode 0x{opcode:02x}) at byte {pos}: {exc}"
+            return
+        pos = body_end
+
+
 def _scan(p: Path) -> _Scan:
     from mcap.data_stream import ReadDataStream
     from mcap.opcode import Opcode
@@ -246,7 +271,6 @@ def _scan(p: Path) -> _Scan:
 
     out = _Scan()
     data = p.read_bytes()
-    pos = 8
     order = 0
 
     def take(rec):
@@ -260,37 +284,24 @@ def _scan(p: Path) -> _Scan:
                                  rec.sequence))
             order += 1
 
-    while pos < len(data):
-        if pos + 9 > len(data):
-            out.torn, out.problem = 1, "torn record header at the end"
-            break
-        opcode = data[pos]
-        (length,) = struct.unpack_from("<Q", data, pos + 1)
-        body_start, body_end = pos + 9, pos + 9 + length
-        if body_end > len(data):
-            out.torn, out.problem = 1, f"record (opcode 0x{opcode:02x}) cut off at the end"
-            break
+    def record(opcode, body_start, body_end) -> bool:
         stream = ReadDataStream(io.BytesIO(data[body_start:body_end]))
-        try:
-            if opcode == Opcode.CHUNK:
-                chunk = Chunk.read(stream)
-                for rec in breakup_chunk(chunk, validate_crc=True):
-                    take(rec)
-            elif opcode == Opcode.SCHEMA:
-                take(Schema.read(stream))
-            elif opcode == Opcode.CHANNEL:
-                take(Channel.read(stream))
-            elif opcode == Opcode.MESSAGE:
-                take(Message.read(stream, length))
-            elif opcode == Opcode.METADATA:
-                m = Metadata.read(stream)
-                out.metadata[m.name] = dict(m.metadata)
-            elif opcode == Opcode.FOOTER:
-                break
-        except Exception as exc:        # a complete-length but corrupt record: stop there
-            out.torn, out.problem = 1, f"corrupt record (opcode 0x{opcode:02x}) at byte {pos}: {exc}"
-            break
-        pos = body_end
+        if opcode == Opcode.CHUNK:
+            chunk = Chunk.read(stream)
+            for rec in breakup_chunk(chunk, validate_crc=True):
+                take(rec)
+        elif opcode == Opcode.SCHEMA:
+            take(Schema.read(stream))
+        elif opcode == Opcode.CHANNEL:
+            take(Channel.read(stream))
+        elif opcode == Opcode.MESSAGE:
+            take(Message.read(stream, body_end - body_start))
+        elif opcode == Opcode.METADATA:
+            m = Metadata.read(stream)
+            out.metadata[m.name] = dict(m.metadata)
+        return opcode == Opcode.FOOTER
+
+    _walk_records(data, out, record)
     return out
 
 
@@ -462,36 +473,25 @@ def _raw_scan(p: Path) -> _Raw:
     with the same rules as `_scan`: a torn or corrupt record ends the scan (torn = 1)."""
     out = _Raw()
     data = p.read_bytes()
-    pos, order = 8, 0
-    while pos < len(data):
-        if pos + 9 > len(data):
-            out.torn, out.problem = 1, "torn record header at the end"
-            break
-        opcode = data[pos]
-        (length,) = _U64(data, pos + 1)
-        body_start, body_end = pos + 9, pos + 9 + length
-        if body_end > len(data):
-            out.torn, out.problem = 1, f"record (opcode 0x{opcode:02x}) cut off at the end"
-            break
-        try:
-            if opcode == _OP_CHUNK:
-                order = _chunk_records(data, body_start, body_end, out, order)
-            elif opcode == _OP_MESSAGE:
-                cid, _, t, _ = _MSG_HEAD(data, body_start)
-                if length < 22:
-                    raise ValueError("message record too short")
-                out.times.setdefault(cid, []).append(t)
-                out.orders.setdefault(cid, []).append(order)
-                out.datas.setdefault(cid, []).append(data[body_start + 22:body_end])
-                order += 1
-            elif opcode in (_OP_SCHEMA, _OP_CHANNEL, _OP_METADATA):
-                _small_record(opcode, data[body_start:body_end], out)
-            elif opcode == _OP_FOOTER:
-                break
-        except Exception as exc:        # a complete-length but corrupt record: stop there
-            out.torn, out.problem = 1, f"corrupt record (opcode 0x{opcode:02x}) at byte {pos}: {exc}"
-            break
-        pos = body_end
+    order = 0
+
+    def record(opcode, body_start, body_end) -> bool:
+        nonlocal order
+        if opcode == _OP_CHUNK:
+            order = _chunk_records(data, body_start, body_end, out, order)
+        elif opcode == _OP_MESSAGE:
+            cid, _, t, _ = _MSG_HEAD(data, body_start)
+            if body_end - body_start < 22:
+                raise ValueError("message record too short")
+            out.times.setdefault(cid, []).append(t)
+            out.orders.setdefault(cid, []).append(order)
+            out.datas.setdefault(cid, []).append(data[body_start + 22:body_end])
+            order += 1
+        elif opcode in (_OP_SCHEMA, _OP_CHANNEL, _OP_METADATA):
+            _small_record(opcode, data[body_start:body_end], out)
+        return opcode == _OP_FOOTER
+
+    _walk_records(data, out, record)
     return out
 
 
