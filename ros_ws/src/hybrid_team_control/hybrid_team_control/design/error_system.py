@@ -72,7 +72,7 @@ class LeaderErrorSystem:
         self.n_other = n_other            # number of coupled leaders N_T - 1
         self.g = np.zeros((N_E0, 2))
         self.g[13:15] = np.eye(2)
-        self._consts = None               # leader_kernels.constants(model), on first use
+        self._consts = lk.constants(self.model)      # the model's constants for the compiled step
 
     # ---------------------------------------------------------------- T(X_r) (35)-(36)
     @staticmethod
@@ -112,8 +112,6 @@ class LeaderErrorSystem:
     def control_step(self, X0, X_r, K: np.ndarray):
         """(e, u, U) of one control step with one PDC gain K (PDCLaw.single): error_state -> K ->
         torque in one compiled call (design/leader_kernels.py). X0, X_r must be checked already."""
-        if self._consts is None:
-            self._consts = lk.constants(self.model)
         e, u, U = np.empty(N_E0), np.empty(2), np.empty(2)
         if not lk.control(X0, X_r, K, self._consts, e, u, U):
             raise FloatingPointError("non-finite computed torque")

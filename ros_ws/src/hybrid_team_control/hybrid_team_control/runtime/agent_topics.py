@@ -14,12 +14,13 @@ import time
 
 from .messages import T_COMMAND, T_DIAG, T_INJECTED, T_STATE
 
-# kind -> (per-agent type, per-agent topic leaf, array type, array topic leaf = array field name)
+# kind -> (per-agent type, per-agent topic leaf, array type, array topic leaf = array field name),
+# in the order a run's topics are listed (Scenario.topics, the recorder)
 KINDS = {
     "state": (T_STATE, "state", T_STATE + "Array", "states"),
+    "injected": (T_INJECTED, "injected", T_INJECTED + "Array", "injected"),
     "command": (T_COMMAND, "command", T_COMMAND + "Array", "commands"),
     "diagnostics": (T_DIAG, "diagnostics", T_DIAG + "Array", "diagnostics"),
-    "injected": (T_INJECTED, "injected", T_INJECTED + "Array", "injected"),
 }
 
 
@@ -90,7 +91,8 @@ class Outbox:
     def matched(self, readers=1) -> bool:
         """Every topic has at least `readers` subscribers (an int, or per_team a dict team -> int)."""
         for key, pub in self.pubs.items():
-            need = readers.get(self.team[key] if not self.per_team else key, 1) if isinstance(readers, dict) else readers
+            team = key if self.per_team else self.team[key]
+            need = readers.get(team, 1) if isinstance(readers, dict) else readers
             if pub.matched_count() < need:
                 return False
         return True

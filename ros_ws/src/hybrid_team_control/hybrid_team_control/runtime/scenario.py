@@ -136,19 +136,12 @@ class Scenario:
         """(topic, type) of every topic of the run (what the recorder records)."""
         out = [("/clock", "rosgraph_msgs/msg/Clock"),
                ("/formation/reference", "hybrid_team_msgs/msg/FormationReference")]
+        from .agent_topics import KINDS
         if self.per_team_topics:
-            for i in self.teams:
-                out += [(f"/team{i}/states", "hybrid_team_msgs/msg/AgentStateArray"),
-                        (f"/team{i}/injected", "hybrid_team_msgs/msg/InjectedTermsArray"),
-                        (f"/team{i}/commands", "hybrid_team_msgs/msg/AgentCommandArray"),
-                        (f"/team{i}/diagnostics", "hybrid_team_msgs/msg/ControllerDiagnosticsArray")]
-            return out
-        for a in self.agents:
-            out += [(f"/{a.agent_id}/state", "hybrid_team_msgs/msg/AgentState"),
-                    (f"/{a.agent_id}/injected", "hybrid_team_msgs/msg/InjectedTerms"),
-                    (f"/{a.agent_id}/command", "hybrid_team_msgs/msg/AgentCommand"),
-                    (f"/{a.agent_id}/diagnostics", "hybrid_team_msgs/msg/ControllerDiagnostics")]
-        return out
+            return out + [(f"/team{i}/{array_leaf}", array_type) for i in self.teams
+                          for _, _, array_type, array_leaf in KINDS.values()]
+        return out + [(f"/{a.agent_id}/{leaf}", msg_type) for a in self.agents
+                      for msg_type, leaf, _, _ in KINDS.values()]
 
     def with_overrides(self, **over) -> "Scenario":
         """A copy with top-level values replaced (e.g. duration, gains kind), re-validated."""

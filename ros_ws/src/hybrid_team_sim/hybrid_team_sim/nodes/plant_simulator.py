@@ -102,17 +102,21 @@ class SimulatorHost:
             for old in [k for k in by_step if k < self.k - 2]:
                 del by_step[old]
 
+    def _state(self, a):
+        """The AgentState of agent `a` at the current step."""
+        f, sim = self.f, self.sim
+        return f.State(header=f.header(sim.t), agent_id=a.agent_id, team=a.team, index=a.index,
+                       role=0 if a.role == "leader" else 1, step=sim.k, status=int(a.agent_id in sim.failed),
+                       state=f.floats(sim.X[a.agent_id]))
+
     def publish_states(self) -> None:
-        t, k, f, failed = self.sim.t, self.sim.k, self.f, self.sim.failed
-        self.clock_pub.publish(f.Clock(clock=f.time(t)))
+        f = self.f
+        self.clock_pub.publish(f.Clock(clock=f.time(self.sim.t)))
         out, sent = self.state_out, []
         for a in self.sim.agents:
             if a.agent_id in self.cut:
                 continue                # lost on the link
-            out.put(a.agent_id, f.State(
-                header=f.header(t), agent_id=a.agent_id, team=a.team, index=a.index,
-                role=0 if a.role == "leader" else 1, step=k, status=int(a.agent_id in failed),
-                state=f.floats(self.sim.X[a.agent_id])))
+            out.put(a.agent_id, self._state(a))
             self.t_published[a.agent_id] = time.perf_counter()     # per agent: published now
             sent.append(a.agent_id)
         if out.flush():                 # per team: published now
@@ -121,10 +125,7 @@ class SimulatorHost:
                 self.t_published[aid] = now
         if self.shared_out is not None:
             for a in self.shared_agents:
-                self.shared_out.put(a.agent_id, f.State(
-                    header=f.header(t), agent_id=a.agent_id, team=a.team, index=a.index,
-                    role=0 if a.role == "leader" else 1, step=k, status=int(a.agent_id in failed),
-                    state=f.floats(self.sim.X[a.agent_id])))
+                self.shared_out.put(a.agent_id, self._state(a))
 
     def run_step(self, timeout: float, wall_deadline: float | None = None) -> None:
         """One step: states out, commands in (or held), exogenous terms, integration. Lock-step:

@@ -18,30 +18,21 @@ import threading
 import time
 from collections.abc import Mapping
 
+from hybrid_team_control.runtime.agent_topics import KINDS
 from hybrid_team_control.transport import msg_defs
 
 from .mcap_writer import BagWriteError, BagWriter, CdrEncodeError, default_qos_yaml
 from .run_data import agent_topics
 
-AGENT_TOPIC_TYPES = {
-    "state": "hybrid_team_msgs/msg/AgentState",
-    "injected": "hybrid_team_msgs/msg/InjectedTerms",
-    "command": "hybrid_team_msgs/msg/AgentCommand",
-    "diagnostics": "hybrid_team_msgs/msg/ControllerDiagnostics",
-}
+# per agent: kind -> type; per team (processes.topics: per_team): /team<i>/<suffix> -> array type,
+# and the per-agent kind of its elements (the array field holding them is named like the suffix);
+# both from runtime.agent_topics, in the order of agent_topics
+AGENT_TOPIC_TYPES = {kind: msg_type for kind, (msg_type, _, _, _) in KINDS.items()}
 GLOBAL_TOPICS = [("/clock", "rosgraph_msgs/msg/Clock"),
                  ("/formation/reference", "hybrid_team_msgs/msg/FormationReference")]
-# processes.topics: per_team -- /team<i>/<suffix>: array type, per-agent kind of its elements
-# (the array field holding them is named like the suffix), in the order of agent_topics
-TEAM_TOPIC_TYPES = {
-    "states": "hybrid_team_msgs/msg/AgentStateArray",
-    "injected": "hybrid_team_msgs/msg/InjectedTermsArray",
-    "commands": "hybrid_team_msgs/msg/AgentCommandArray",
-    "diagnostics": "hybrid_team_msgs/msg/ControllerDiagnosticsArray",
-}
-TEAM_TOPIC_KINDS = {"states": "state", "injected": "injected", "commands": "command",
-                    "diagnostics": "diagnostics"}
-TEAM_TOPIC = re.compile(r"^/team(?P<team>\d+)/(?P<suffix>states|injected|commands|diagnostics)$")
+TEAM_TOPIC_TYPES = {suffix: array_type for _, _, array_type, suffix in KINDS.values()}
+TEAM_TOPIC_KINDS = {suffix: kind for kind, (_, _, _, suffix) in KINDS.items()}
+TEAM_TOPIC = re.compile(r"^/team(?P<team>\d+)/(?P<suffix>" + "|".join(TEAM_TOPIC_TYPES) + ")$")
 
 
 def run_topics(agent_ids=(), clock: bool = True, reference: bool = True, teams=()) -> list:
