@@ -128,12 +128,12 @@ def test_a_plant_leaving_the_divergence_bound_is_frozen_inside_it(tmp_path):
         _scenario(tmp_path, plant={"divergence_bound": -1.0})
 
 
-def test_biped_fast_path_is_the_rk4_loop_over_the_flow(tmp_path):
-    """advance integrates the bipeds by one compiled call per period (Biped.rk4_step); it must be
-    the RK4 loop over Biped.dynamics with the held torque and exogenous term (leaders unchanged)."""
+def test_compiled_integration_is_the_rk4_loop_over_the_flow(tmp_path):
+    """advance integrates every plant by one compiled call per period (Biped.rk4_step,
+    TractorTrailer.rk4_step); it must be the RK4 loop over the model's `dynamics` with the held
+    torque and exogenous term, for both roles."""
     sc = _scenario(tmp_path, disturbance={"variance": 0.1}, coupling={"gain": 0.01, "channels": "all"})
     sim = PlantSimulator(sc)
-    model = sim.models["follower"]
     h = sim.h
     for k in range(10):
         for aid, U in _torques(sim, k).items():
@@ -142,8 +142,7 @@ def test_biped_fast_path_is_the_rk4_loop_over_the_flow(tmp_path):
         before = {aid: x.copy() for aid, x in sim.X.items()}
         sim.advance(exo)
         for a in sim.agents:
-            if a.role != "follower":
-                continue
+            model = sim.models[a.role]
             x, U, w = before[a.agent_id], sim.U[a.agent_id], exo[a.agent_id][0] + exo[a.agent_id][1]
             for _ in range(sim.substeps):
                 k1 = model.dynamics(x, U) + w

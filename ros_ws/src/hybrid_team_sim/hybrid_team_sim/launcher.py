@@ -197,8 +197,12 @@ def launch(scenario_file, record=None, gain_kind=None, duration=None, out_dir=No
     load_scenario(eff)                            # the file the nodes read is valid as written
     t0 = time.monotonic()
     from hybrid_team_control.design import follower_kernels, leader_kernels
+    from hybrid_team_control.models import tractor_trailer_kernels
+    from . import plant_kernels
     follower_kernels.warm_up()          # compile once into numba's cache, not in every node at once
     leader_kernels.warm_up()
+    tractor_trailer_kernels.warm_up()   # the simulator's (the bipeds' RK4 step is in follower_kernels')
+    plant_kernels.warm_up()
     if time.monotonic() - t0 > 2.0:
         log(f"launch: compiled the run-time kernels in {time.monotonic() - t0:.1f} s (cached from now on)")
     res = Launch(sc, str(eff), record, env=node_environment(localhost, domain_id), log=log).run()

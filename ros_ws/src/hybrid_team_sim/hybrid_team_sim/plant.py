@@ -4,9 +4,10 @@ sum_k f_{j,k,i}(X_j) X_k among agents that communicate (Assumption III.A.3: lead
 followers within a team), f(X) = gain diag(X) (Section VI).
 
 Per control step [t_k, t_k+1): the torque, the disturbance sample and the coupling term (from the
-states at t_k) are held; each plant is integrated with classical RK4 at `integration_step` (N23):
-the bipeds by one compiled call per control period (`Biped.rk4_step`, the same RK4 over the
-same flow), the leaders by the RK4 loop below over `TractorTrailer.dynamics`.
+states at t_k) are held; each plant is integrated with classical RK4 at `integration_step` (N23),
+by one compiled call per control period (`Biped.rk4_step`, `TractorTrailer.rk4_step`: RK4 over
+the models' flows).  The coupling terms of each role come from one compiled call
+(plant_kernels.py).
 Random numbers come from one generator per agent seeded by (seed, team, index), so a run split
 over several simulator processes draws exactly what the single simulator draws.
 """
@@ -16,11 +17,13 @@ import math
 
 import numpy as np
 
-from hybrid_team_control.models import biped_kernels
+from hybrid_team_control.models import biped_kernels, tractor_trailer_kernels
 from hybrid_team_control.models.biped import Biped
 from hybrid_team_control.models.params import load_biped, load_tractor_trailer
 from hybrid_team_control.models.tractor_trailer import TractorTrailer
 from hybrid_team_control.runtime.scenario import CHANNELS, STATE_SIZE, Scenario
+
+from . import plant_kernels
 
 TORQUE_SIZE = {"leader": 2, "follower": 12}
 
@@ -65,21 +68,27 @@ class PlantSimulator:
         self.partners = {a.agent_id: [o.agent_id for o in scenario.agents if coupled_with(a, o)] for a in self.agents}
         self.external = {}                    # states of partners simulated elsewhere (per-team split)
         here = set(self.X)
-        # per role: every agent a local agent couples with, in a fixed order, and each local agent's
-        # partners as row indices into it (in partner order)
-        self._role = {o.agent_id: o.role for o in scenario.agents}
-        self._universe = {}
-        for a in self.agents:
-            for p in self.partners[a.agent_id]:
-                u = self._universe.setdefault(a.role, [])
-                if p not in u:
-                    u.append(p)
-        self._partner_idx = {a.agent_id: np.array([self._universe[a.role].index(p) for p in self.partners[a.agent_id]],
-                                                  dtype=np.intp) for a in self.agents}
+        # per role: the agents simulated here (row i = the i-th of them), their generators, the rows of
+        # the coupling sums (those agents, then their partners simulated elsewhere) and each local
+        # agent's partners as row indices (CSR, partner order)
+        self._groups = {}
+        for role in CHANNELS:
+            local = [a.agent_id for a in self.agents if a.role == role]
+            if not local:
+                continue
+            rows = local + list(dict.fromkeys(p for aid in local for p in self.partners[aid] if p not in here))
+            at = {p: i for i, p in enumerate(rows)}
+            indptr = np.cumsum([0] + [len(self.partners[aid]) for aid in local], dtype=np.intp)
+            indices = np.array([at[p] for aid in local for p in self.partners[aid]], dtype=np.intp)
+            self._groups[role] = (local, [self.rng[aid] for aid in local], rows, indptr, indices)
         self.shared = sorted({a.agent_id for a in self.agents for o in scenario.agents
                               if o.agent_id not in here and coupled_with(o, a)})
-        if any(a.role == "follower" for a in self.agents):
-            biped_kernels.warm_up()           # compile / load the RK4 kernel now, not in the first step
+        # compile / load the kernels now, not in the first step
+        if "follower" in self._groups:
+            biped_kernels.warm_up()
+        if "leader" in self._groups:
+            tractor_trailer_kernels.warm_up()
+        plant_kernels.warm_up()
 
     @property
     def t(self) -> float:
@@ -104,50 +113,33 @@ class PlantSimulator:
         """agent id -> (disturbance v, coupling term) for the step starting at t_k (drawn once)."""
         t = self.t
         load = sum(v for a, b, v in self.steps if a <= t < b)
-        stacked = self._stack_partners() if self.gain else None
-        out = {}
-        for a in self.agents:
-            n = STATE_SIZE[a.role]
-            v = np.zeros(n)
-            ch = self.dist_ch[a.role]
-            noise = self.rng[a.agent_id].standard_normal(self.dist_width[a.role])   # every step (split-invariant)
-            v[ch] = self.sigma * noise + load
-            c = np.zeros(n)
-            if self.gain and self.partners[a.agent_id]:
-                cc = self.coup_ch[a.role]
-                rows = self._partner_rows(a.agent_id, stacked)
-                if rows is not None:           # a partner simulated elsewhere and not heard of yet: skipped
-                    # the rows summed in partner order, as sum() over the partners would (bit-identical
-                    # to the unsplit simulator's term)
-                    c[cc] = self.gain * self.X[a.agent_id][cc] * stacked[a.role][0][rows].sum(axis=0)
-            out[a.agent_id] = (v, c)
-        return out
+        terms = {}
+        for role, (local, gens, rows, indptr, indices) in self._groups.items():
+            noise = np.empty((len(local), self.dist_width[role]))
+            for gen, row in zip(gens, noise):
+                gen.standard_normal(out=row)                  # every step (split-invariant)
+            V = np.zeros((len(local), STATE_SIZE[role]))
+            V[:, self.dist_ch[role]] = self.sigma * noise + load
+            C = np.zeros_like(V)
+            if self.gain:          # a partner simulated elsewhere and not heard of yet is skipped
+                M, known = self._stack(local, rows, V.shape[1])
+                first, stop, _ = self.coup_ch[role].indices(V.shape[1])
+                plant_kernels.coupling(M, known, indptr, indices, self.gain, first, stop, C)
+            terms.update(zip(local, zip(V, C)))
+        return {a.agent_id: terms[a.agent_id] for a in self.agents}
 
-    def _stack_partners(self) -> dict:
-        """role -> (coupling-channel rows of every coupling partner of that role, known mask):
-        one array per step instead of a Python sum over partner slices per agent."""
-        out = {}
-        for role, ids in self._universe.items():
-            cc = self.coup_ch[role]
-            M = np.zeros((len(ids), len(range(*cc.indices(STATE_SIZE[role])))))
-            known = np.zeros(len(ids), bool)
-            for i, p in enumerate(ids):
-                x = self.X.get(p)
-                if x is None:
-                    x = self.external.get(p)
-                if x is not None:
-                    M[i] = x[cc]
-                    known[i] = True
-            out[role] = (M, known)
-        return out
-
-    def _partner_rows(self, agent_id: str, stacked: dict):
-        role = self._role[agent_id]
-        idx = self._partner_idx[agent_id]
-        known = stacked[role][1][idx]
-        if known.all():
-            return idx
-        return idx[known] if known.any() else None
+    def _stack(self, local: list, rows: list, n: int) -> tuple:
+        """(states of `rows`, known mask): `local` first, then partners simulated elsewhere, zero
+        and not known while their state has not arrived."""
+        M = np.zeros((len(rows), n))
+        M[:len(local)] = [self.X[aid] for aid in local]
+        known = np.arange(len(rows)) < len(local)
+        for i in range(len(local), len(rows)):
+            x = self.external.get(rows[i])
+            if x is not None:
+                M[i] = x
+                known[i] = True
+        return M, known
 
     def advance(self, exo: dict) -> None:
         """Integrate every plant over [t_k, t_k+1) with the held torques and exogenous terms."""
@@ -156,24 +148,9 @@ class PlantSimulator:
             aid = a.agent_id
             if aid in self.failed:
                 continue
-            model = self.models[a.role]
-            f = model.dynamics
-            U = self.U[aid]
             w = exo[aid][0] + exo[aid][1]
-            x = self.X[aid]
-            try:
-                if a.role == "follower":           # fast path: the whole period in one compiled call,
-                    x = model.rk4_step(x, U, w, h, self.substeps)     # which flags non-finite states
-                else:
-                    with np.errstate(over="raise", invalid="raise"):
-                        for _ in range(self.substeps):
-                            k1 = f(x, U) + w
-                            k2 = f(x + 0.5 * h * k1, U) + w
-                            k3 = f(x + 0.5 * h * k2, U) + w
-                            k4 = f(x + h * k3, U) + w
-                            x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-                    if not np.all(np.isfinite(x)):
-                        raise FloatingPointError("state became non-finite")
+            try:           # the whole period in one compiled call, which flags non-finite states
+                x = self.models[a.role].rk4_step(self.X[aid], self.U[aid], w, h, self.substeps)
                 peak = float(np.abs(x).max())
                 if peak > self.bound:
                     raise FloatingPointError(f"diverged: |X| = {peak:.3g} > plant.divergence_bound "

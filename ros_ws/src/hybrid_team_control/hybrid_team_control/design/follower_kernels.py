@@ -69,7 +69,9 @@ def warm_up() -> None:
     from ..models.biped import Biped
     from .error_system import FollowerErrorSystem
     from .gait import Gait
+    from . import reference_kernels
     biped_kernels.warm_up()                  # kinematics, dynamics, the simulator's RK4 step
+    reference_kernels.warm_up()              # r (29)/(30) and X_r (27)/(28) of every step
     model = Biped()
     es = FollowerErrorSystem(model, gait=Gait(model))
     X = np.r_[es.q_star, np.zeros(15)]

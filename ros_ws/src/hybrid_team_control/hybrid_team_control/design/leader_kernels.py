@@ -70,6 +70,8 @@ def constants(model) -> tuple:
 
 
 def warm_up() -> None:
-    """Compile (or load from numba's cache) the kernel once."""
+    """Compile (or load from numba's cache) the leader's run-time kernels once."""
+    from . import reference_kernels
+    reference_kernels.warm_up()
     consts = (1.0, 0.1, 1.0, 1.0, 0.1, np.zeros((2, 2)), np.eye(2))
     control(np.zeros(6), np.zeros(9), np.zeros((2, 15)), consts, np.empty(15), np.empty(2), np.empty(2))

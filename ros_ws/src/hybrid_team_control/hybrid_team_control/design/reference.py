@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
@@ -176,8 +177,9 @@ class ReferenceModel:
         """Right-hand side of (27)/(28)."""
         return self.A_r @ as_vector("X_r", X_r, self.n) + self.B_r @ as_vector("r", r, self.m)
 
-    def step(self, X_r, r, dt) -> np.ndarray:
-        """Exact zero-order-hold step of (27)/(28) over dt with r held constant."""
+    def zoh(self, dt) -> tuple:
+        """(A_d, B_d) = (e^{A_r dt}, int_0^dt e^{A_r s} ds B_r): the exact zero-order-hold
+        discretisation of (27)/(28) over dt (cached; dt rounded to 1e-12 s)."""
         if type(dt) is float and dt > 0.0:
             dt = round(dt, 12)                           # k dt - (k-1) dt jitters in the last bits
         else:
@@ -192,7 +194,17 @@ class ReferenceModel:
             if len(self._zoh) >= 32:
                 self._zoh.clear()
             self._zoh[dt] = ab
-        return ab[0] @ as_vector("X_r", X_r, self.n) + ab[1] @ as_vector("r", r, self.m)
+        return ab
+
+    def step(self, X_r, r, dt) -> np.ndarray:
+        """Exact zero-order-hold step of (27)/(28) over dt with r held constant."""
+        Ad, Bd = self.zoh(dt)
+        return Ad @ as_vector("X_r", X_r, self.n) + Bd @ as_vector("r", r, self.m)
+
+    @cached_property
+    def steady_state_gain(self) -> np.ndarray:
+        """S = -A_r^{-1} B_r: X_r = S r at rest (Remark 1)."""
+        return np.ascontiguousarray(-np.linalg.solve(self.A_r, self.B_r))
 
     def steady_state(self, r) -> np.ndarray:
         """Remark 1: X_r = -A_r^{-1} B_r r (= r for the defaults)."""

@@ -23,7 +23,8 @@ delta = phi0 - phi1 (the vehicle is invariant to translation and rotation):
     Hbar = [kappa sin delta cos delta v ddelta - m_t0 l_0 w^2,  m_t0 l_0 v w]
     kappa = (m_t1 l_1^2 + I_phi1) / d^2 - m_t1,   ddelta = w - v sin(delta) / d
 
-The closed form is what runs on-line; the (2)->(11) route is kept and tested against it.
+The closed form is what runs on-line; the (2)->(11) route is kept and tested against it.  The
+simulator's RK4 step (`rk4_step`) runs the same flow compiled (tractor_trailer_kernels.py).
 Wheel relation (5): sign convention and the half-track b are discussed in design/NOTES.md.
 """
 from __future__ import annotations
@@ -33,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import tractor_trailer_kernels as kern
 from .params import TractorTrailerParams, fingerprint, load_tractor_trailer
 from .validation import as_vector
 
@@ -49,6 +51,13 @@ class _Body:
     yaw_index: int          # which heading its yaw inertia follows (2: phi1, 3: phi0)
     a1: np.ndarray          # offset in the trailer frame
     a0: np.ndarray          # offset in the tractor frame
+
+
+def _shaped(name: str, value, size: int) -> np.ndarray:
+    """Type/shape half of as_vector (finiteness is checked only when the compiled step fails)."""
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (size,):
+        return value
+    return as_vector(name, value, size)
 
 
 def _rot(phi: float) -> np.ndarray:
@@ -80,6 +89,7 @@ class TractorTrailer:
             _Body(p.m_w, 0.0, 3, np.array([p.d, 0.0]), np.array([0.0, -p.b])),
         ]
         self.model_hash = fingerprint(self.params)
+        self._consts = kern.constants(self)          # the model's constants for the compiled RK4 step
 
     # ------------------------------------------------------------------ kinematics (3)-(9)
     def constraint_matrix(self, X) -> np.ndarray:
@@ -259,6 +269,20 @@ class TractorTrailer:
         if v is not None:
             xd = xd + as_vector("v", v, N_STATE)
         return xd
+
+    def rk4_step(self, X, U, w, h: float, substeps: int) -> np.ndarray:
+        """The plant simulator's integration of (25) over one control period: `substeps` classical
+        RK4 steps of size h of dX_0/dt = f_0 + g_0 U + w with torque U and exogenous term w held,
+        in one compiled call; the same as RK4 over `dynamics`.  A non-finite input raises
+        ValueError, a non-finite state FloatingPointError (PlantSimulator.advance marks the agent
+        failed)."""
+        X, U, w = _shaped("X_0", X, N_STATE), _shaped("U", U, N_U), _shaped("w", w, N_STATE)
+        out = np.empty(N_STATE)
+        if kern.rk4_step(X, U, w, float(h), int(substeps), self._consts, out):
+            return out
+        for name, value in (("X_0", X), ("U", U), ("w", w)):
+            as_vector(name, value, value.shape[0])
+        raise FloatingPointError("state became non-finite")
 
     def jacobian_f(self, X0) -> np.ndarray:
         """Analytic d f_0 / d X_0, 6x6."""

@@ -17,6 +17,7 @@ import numpy as np
 from ..design.error_system import FollowerErrorSystem, LeaderErrorSystem
 from ..design.gait import Gait
 from ..design.gains import PDCLaw
+from ..design import reference_kernels as rk
 from ..design.reference import N_R, ReferenceModel, trailer_planar_from_leader
 from ..models.biped import Biped
 from ..models.params import load_biped, load_tractor_trailer
@@ -203,12 +204,17 @@ class AgentController:
                 return None
             s = self.refs.latest_before(t)
             self.stale_steps += 1
-        r = self.reference_input(s)
+        # r (29)/(30) and X_r (27)/(28): the ZOH step from the last step, or the steady state at
+        # the start / on rejoining (Remark 1), in one compiled call (design/reference_kernels.py)
+        rm, r, X_r = self.ref_model, np.empty(N_R), np.empty(N_R)
+        S = rm.steady_state_gain
         if self.X_r is None or self.t_last is None or not (t > self.t_last):
-            self.X_r = self.ref_model.steady_state(r)          # start / rejoin (Remark 1)
+            restart, (Ad, Bd), X_prev, r_prev = True, (S, S), r, r        # (Ad, Bd, X_prev, r_prev unused)
         else:
-            self.X_r = self.ref_model.step(self.X_r, self.r_last, t - self.t_last)
-        self.t_last, self.r_last = t, r
+            restart, (Ad, Bd), X_prev, r_prev = False, rm.zoh(t - self.t_last), self.X_r, self.r_last
+        rk.reference_step(s.r01, s.offset, self.role == "follower", self.hitch_length, restart,
+                          Ad, Bd, S, X_prev, r_prev, X_r, r)
+        self.X_r, self.t_last, self.r_last = X_r, t, r
         self.last_step = max(step, self.last_step if self.last_step is not None else step)
         if self.role == "follower" and self.gains.single:      # compiled path, one PDC gain (N18)
             e, _, u, U = self.es.control_step(X, self.X_r, t, self.gains.K0)
@@ -227,6 +233,6 @@ class AgentController:
             track, pos = e[9:15], float(np.hypot(e[9], e[10]))
         else:
             track, pos = e[9:36], float(np.hypot(e[21], e[22]))
-        return ControlOutput(int(step), float(t), U, track, pos, self.X_r.copy(), e, u,
+        return ControlOutput(int(step), float(t), U, track, pos, X_r, e, u,
                              (time.perf_counter() - t0) * 1e6,
                              (time.thread_time() - c0) * 1e6, stale)
