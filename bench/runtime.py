@@ -6,9 +6,13 @@ state -> command round trip measured by the simulator (median, p99), and the rea
 both runs with their ratio. Targets (issue 4): follower step <= 50 us median, round trip <= 1 ms
 p99, distributed lock-step >= 1x real time.
 
+Each topic mode runs as fast as the lock-step goes (`lockstep.mode: lockstep`) and, with
+`--modes ... realtime`, paced at 1x real time (`lockstep.mode: realtime`: each step has its 10 ms
+wall-clock slot and the nodes idle between steps), the round trip a deployed loop sees (N28).
+
     .venv/bin/python bench/runtime.py [--duration 10] [--scenario FILE] [--agents-per-process N]
                                       [--simulators single|per_team]
-                                      [--topics per_agent per_team]
+                                      [--topics per_agent per_team] [--modes lockstep realtime]
 """
 import argparse
 import os
@@ -32,6 +36,8 @@ def main(argv=None) -> int:
     ap.add_argument("--agents-per-process", type=int, default=1)
     ap.add_argument("--topics", choices=("per_agent", "per_team"), nargs="+", default=["per_agent", "per_team"],
                     help="processes.topics, each run in turn [per_agent per_team] (N27)")
+    ap.add_argument("--modes", choices=("lockstep", "realtime"), nargs="+", default=["lockstep", "realtime"],
+                    help="lockstep.mode, each run in turn [lockstep realtime]")
     ap.add_argument("--simulators", choices=("single", "per_team"), default=None,
                     help="override the scenario's processes.simulators")
     a = ap.parse_args(argv)
@@ -48,26 +54,29 @@ def main(argv=None) -> int:
     cfg["gains"]["dir"] = str((ROOT / cfg["gains"]["dir"]).resolve())
     tmp = Path(tempfile.mkdtemp(prefix="bench-runtime-"))
     dist = {}
-    for topics in a.topics:
+    runs = [(topics, mode) for topics in a.topics for mode in a.modes]
+    for topics, mode in runs:
         cfg["processes"]["topics"] = topics
-        scen = tmp / f"scenario_{topics}.yaml"
+        cfg["lockstep"]["mode"] = mode
+        scen = tmp / f"scenario_{topics}_{mode}.yaml"
         scen.write_text(yaml.safe_dump(cfg, sort_keys=False))
         sc = load_scenario(scen)
         print(f"scenario {sc.name}: {len(sc.agents)} agents, {a.duration:g} s at {1 / sc.control_period:g} Hz, "
               f"{a.agents_per_process} agent(s) per controller process, simulators "
-              f"{sc.cfg['processes']['simulators']}, topics {topics}; load average {os.getloadavg()[0]:.1f}")
-        bag = tmp / f"run_{topics}.mcap"
+              f"{sc.cfg['processes']['simulators']}, topics {topics}, mode {mode}; load average {os.getloadavg()[0]:.1f}")
+        bag = tmp / f"run_{topics}_{mode}.mcap"
         t0 = time.perf_counter()
         res = launch(scen, record=str(bag), domain_id=random.randint(100, 200), localhost=True, log=lambda m: None)
         wall = time.perf_counter() - t0
-        s = dist[topics] = res["summary"]
+        s = dist[topics, mode] = res["summary"]
         run = load_run(bag)
         comp = {"leader": [], "follower": []}
         cpu = {"leader": [], "follower": []}
         for ag in run.agents.values():
             comp[ag.role].extend(ag.compute_time_us.tolist())
             cpu[ag.role].extend(ag.compute_cpu_us.tolist())
-        print(f"\n== distributed (separate processes, Cyclone DDS, lock-step), processes.topics: {topics} ==")
+        pace = "lock-step" if mode == "lockstep" else "paced at 1x real time"
+        print(f"\n== distributed (separate processes, Cyclone DDS, {pace}), processes.topics: {topics} ==")
         print(f"  real-time factor            {s['real_time_factor']:.2f}  ({s['steps']} steps in {s['wall_s']:.1f} s; "
               f"launch incl. start-up {wall:.1f} s)")
         print(f"  state->command round trip   median {s['round_trip_us']['median']:.0f} us, "
@@ -91,8 +100,9 @@ def main(argv=None) -> int:
     for role, v in ipc.items():
         if v:
             print(f"  controller step ({role:8s})  median {np.median(v):.0f} us wall; CPU median {np.median(ipcpu[role]):.0f} us")
-    for topics, s in dist.items():
-        print(f"\nratio distributed ({topics}) / in-process real-time factor: {s['real_time_factor'] / ip['real_time_factor']:.2f}")
+    for (topics, mode), s in dist.items():
+        if mode == "lockstep":
+            print(f"\nratio distributed ({topics}) / in-process real-time factor: {s['real_time_factor'] / ip['real_time_factor']:.2f}")
     print("targets: follower step <= 50 us median (CPU time of the step; wall time adds preemption); round trip <= 1000 us p99; distributed RTF >= 1")
     return 0
 

@@ -2,6 +2,7 @@
 processes over our node wrapper (the state -> command leg of the lock-step loop).
 
     .venv/bin/python bench/transport.py [--rounds 2000] [--backend dds] [--domain N] [--codec-only]
+                                        [--periods 0 0.01]
 
 First the codec section: us per message to encode and decode AgentState, AgentCommand and
 ControllerDiagnostics with cyclonedds's IdlStruct serialize/deserialize and with the generated
@@ -9,7 +10,9 @@ codec of transport/cdr.py that the DDS backend uses (same bytes, checked), and t
 
 The echo process is this script with --echo. Both use ROS 2 default QoS (reliable, keep-last 10)
 and ROS_LOCALHOST_ONLY=1 unless ROS_LOCALHOST_ONLY / ROS_AUTOMATIC_DISCOVERY_RANGE are set.
-Reports median and p99 of the round trip and of publish() alone. Target: p99 <= 1 ms.
+Reports median and p99 of the round trip and of publish() alone, back to back (period 0) and
+with one round per control period (0.01 s: both processes idle between rounds, as in a loop paced
+at 100 Hz). Target: p99 <= 1 ms.
 """
 from __future__ import annotations
 
@@ -89,6 +92,8 @@ def main() -> int:
     ap.add_argument("--domain", type=int, default=None, help="ROS_DOMAIN_ID (default: random 150..229)")
     ap.add_argument("--codec-only", action="store_true", help="only the codec section")
     ap.add_argument("--codec-number", type=int, default=5000, help="calls per codec timing run")
+    ap.add_argument("--periods", type=float, nargs="+", default=[0.0, 0.01],
+                    help="seconds from one round's start to the next, each run in turn [0 0.01]")
     ap.add_argument("--echo", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.echo:
@@ -119,29 +124,34 @@ def main() -> int:
         msg = State(agent_id="team1/follower1", team=1, index=1, role=State.ROLE_FOLLOWER,
                     state=[0.1 * i for i in range(27)])
         msg.header.frame_id = "world"
-        rtt, pub_us = [], []
-        for step in range(a.warmup + a.rounds):
-            msg.step = step
-            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(step * 10_000_000, 1_000_000_000)
-            t = time.perf_counter_ns()
-            pub.publish(msg)
-            tp = time.perf_counter_ns()
-            end = time.monotonic() + 2.0
-            while (not got or got[-1] != step) and time.monotonic() < end:
-                node.spin_once(0.1)
-            if not got or got[-1] != step:
-                print(f"step {step}: no answer within 2 s", file=sys.stderr)
-                return 1
-            if step >= a.warmup:
-                rtt.append((time.perf_counter_ns() - t) / 1e3)
-                pub_us.append((tp - t) / 1e3)
-        rtt.sort()
-        p99 = rtt[int(0.99 * (len(rtt) - 1))]
-        print(f"round trip AgentState(27) -> AgentCommand(12), {a.rounds} rounds: "
-              f"median {statistics.median(rtt):.0f} us, p99 {p99:.0f} us, max {rtt[-1]:.0f} us "
-              f"(target p99 <= 1000 us: {'met' if p99 <= 1000 else 'NOT met'})")
-        print(f"publish() alone: median {statistics.median(pub_us):.0f} us; load average "
-              f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs (other load inflates p99)")
+        for period in a.periods:
+            rtt, pub_us = [], []
+            for step in range(a.warmup + a.rounds):
+                msg.step = step
+                msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(step * 10_000_000, 1_000_000_000)
+                t = time.perf_counter_ns()
+                pub.publish(msg)
+                tp = time.perf_counter_ns()
+                end = time.monotonic() + 2.0
+                while (not got or got[-1] != step) and time.monotonic() < end:
+                    node.spin_once(0.1)
+                if not got or got[-1] != step:
+                    print(f"step {step}: no answer within 2 s", file=sys.stderr)
+                    return 1
+                if step >= a.warmup:
+                    rtt.append((time.perf_counter_ns() - t) / 1e3)
+                    pub_us.append((tp - t) / 1e3)
+                rest = period - (time.perf_counter_ns() - t) / 1e9
+                if rest > 0:
+                    time.sleep(rest)
+            rtt.sort()
+            p99 = rtt[int(0.99 * (len(rtt) - 1))]
+            pace = "back to back" if period <= 0 else f"one per {period * 1e3:g} ms"
+            print(f"round trip AgentState(27) -> AgentCommand(12), {a.rounds} rounds {pace}: "
+                  f"median {statistics.median(rtt):.0f} us, p99 {p99:.0f} us, max {rtt[-1]:.0f} us "
+                  f"(target p99 <= 1000 us: {'met' if p99 <= 1000 else 'NOT met'})")
+            print(f"  publish() alone: median {statistics.median(pub_us):.0f} us; load average "
+                  f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs (other load inflates p99)")
         node.destroy()
         return 0
     finally:
