@@ -10,7 +10,7 @@ Each topic mode runs as fast as the lock-step goes (`lockstep.mode: lockstep`) a
 `--modes ... realtime`, paced at 1x real time (`lockstep.mode: realtime`: each step has its 10 ms
 wall-clock slot and the nodes idle between steps), the round trip a deployed loop sees (N28).
 
-    .venv/bin/python bench/runtime.py [--duration 10] [--scenario FILE] [--agents-per-process N]
+    .venv/bin/python bench/runtime.py [--duration 10] [--scenario FILE] [--agents-per-process N (scenario: 7)]
                                       [--simulators single|per_team]
                                       [--topics per_agent per_team] [--modes lockstep realtime]
 """
@@ -33,7 +33,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=10.0, help="simulated seconds [10]")
     ap.add_argument("--scenario", default=str(PAPER))
-    ap.add_argument("--agents-per-process", type=int, default=1)
+    ap.add_argument("--agents-per-process", type=int, default=None,
+                    help="override the scenario's processes.agents_per_process (paper.yaml: 7)")
     ap.add_argument("--topics", choices=("per_agent", "per_team"), nargs="+", default=["per_agent", "per_team"],
                     help="processes.topics, each run in turn [per_agent per_team] (N27)")
     ap.add_argument("--modes", choices=("lockstep", "realtime"), nargs="+", default=["lockstep", "realtime"],
@@ -48,7 +49,8 @@ def main(argv=None) -> int:
 
     cfg = yaml.safe_load(Path(a.scenario).read_text())
     cfg["duration"] = a.duration
-    cfg.setdefault("processes", {})["agents_per_process"] = a.agents_per_process
+    if a.agents_per_process is not None:
+        cfg.setdefault("processes", {})["agents_per_process"] = a.agents_per_process
     if a.simulators:
         cfg["processes"]["simulators"] = a.simulators
     cfg["gains"]["dir"] = str((ROOT / cfg["gains"]["dir"]).resolve())
@@ -62,7 +64,7 @@ def main(argv=None) -> int:
         scen.write_text(yaml.safe_dump(cfg, sort_keys=False))
         sc = load_scenario(scen)
         print(f"scenario {sc.name}: {len(sc.agents)} agents, {a.duration:g} s at {1 / sc.control_period:g} Hz, "
-              f"{a.agents_per_process} agent(s) per controller process, simulators "
+              f"{sc.cfg['processes']['agents_per_process']} agent(s) per controller process, simulators "
               f"{sc.cfg['processes']['simulators']}, topics {topics}, mode {mode}; load average {os.getloadavg()[0]:.1f}")
         bag = tmp / f"run_{topics}_{mode}.mcap"
         t0 = time.perf_counter()
