@@ -3,7 +3,6 @@ over Cyclone DDS, recorded, and read back with `rosbags` (not our reader).
 
 Thresholds (measured on this 2-core machine, with margin): see each assertion.
 """
-import random
 import threading
 import time
 from pathlib import Path
@@ -14,13 +13,11 @@ import yaml
 from rosbags.highlevel import AnyReader
 
 from hybrid_team_sim.launcher import launch
+from conftest import fresh_domain_id
 
 SMALL = Path("tests/data/scenario_small.yaml")
 pytestmark = pytest.mark.slow
 
-
-def _domain() -> int:
-    return random.randint(100, 200)
 
 
 def _read(path: Path) -> dict:
@@ -45,7 +42,7 @@ def _scenario(tmp_path, **top) -> Path:
 def small_run(tmp_path_factory):
     d = tmp_path_factory.mktemp("run")
     bag = d / "small.mcap"
-    res = launch(_scenario(d), record=str(bag), domain_id=_domain(), localhost=True, log=lambda m: None)
+    res = launch(_scenario(d), record=str(bag), domain_id=fresh_domain_id(), localhost=True, log=lambda m: None)
     return res, bag, _read(bag)
 
 
@@ -86,7 +83,7 @@ def test_same_seed_gives_identical_recorded_states(tmp_path):
     runs = []
     for k in range(2):
         bag = tmp_path / f"det{k}.mcap"
-        res = launch(sc, record=str(bag), domain_id=_domain(), localhost=True, log=lambda m: None)
+        res = launch(sc, record=str(bag), domain_id=fresh_domain_id(), localhost=True, log=lambda m: None)
         assert res["summary"]["completed"]
         runs.append({t: [(m.step, list(m.state)) for m in v] for t, v in _read(bag).items() if t.endswith("/state")})
     assert runs[0].keys() == runs[1].keys() and len(runs[0]) == 6
@@ -99,7 +96,7 @@ def test_malformed_inputs_are_dropped_counted_and_the_node_keeps_running(tmp_pat
     from hybrid_team_control.transport.node import create_node
 
     monkeypatch.setenv("ROS_LOCALHOST_ONLY", "1")              # discover like the launched nodes
-    dom = _domain()
+    dom = fresh_domain_id()
     bag = tmp_path / "bad.mcap"
     result = {}
     th = threading.Thread(target=lambda: result.update(launch(

@@ -2,7 +2,6 @@
 per-team simulators vs one, a killed and restarted follower controller, a SIGKILLed recorder,
 lossy links, a restarted leader_reference, and the free-running real-time mode."""
 import os
-import random
 import signal
 import subprocess
 import threading
@@ -17,6 +16,7 @@ from rosbags.highlevel import AnyReader
 from hybrid_team_control.runtime.scenario import load_scenario
 from hybrid_team_sim.launcher import Launch, node_environment
 from hybrid_team_sim.recording.bag import load_run
+from conftest import fresh_domain_id
 
 SMALL = Path("tests/data/scenario_small.yaml")
 pytestmark = pytest.mark.slow
@@ -37,7 +37,7 @@ def _scenario(tmp_path, name="s", **top):
 
 def _start(tmp_path, scen: Path, bag: Path):
     sc = load_scenario(scen)
-    L = Launch(sc, str(scen), str(bag), env=node_environment(True, random.randint(100, 200)), log=lambda m: None)
+    L = Launch(sc, str(scen), str(bag), env=node_environment(True, fresh_domain_id()), log=lambda m: None)
     out = {}
     th = threading.Thread(target=lambda: out.update(L.run()))
     th.start()

@@ -9,7 +9,6 @@ its re-recording) follow the recorded ones within ±40 ms (a second process's sc
 the jitter).
 """
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -25,6 +24,7 @@ from hybrid_team_control.transport import idl, msg_defs  # noqa: E402
 from hybrid_team_control.transport.node import discovery_config  # noqa: E402
 from hybrid_team_sim.recording.bag import bag_info, iter_messages, load_run  # noqa: E402
 from hybrid_team_sim.recording.mcap_writer import BagWriter  # noqa: E402
+from conftest import fresh_domain_id  # noqa: E402
 
 T0 = 1_700_000_000_000_000_000
 TOL_S = 0.020
@@ -70,7 +70,7 @@ def _write_recording(path):
 
 @pytest.fixture()
 def dds_env(monkeypatch):
-    env = {"ROS_LOCALHOST_ONLY": "1", "ROS_DOMAIN_ID": str(random.randint(100, 200)),
+    env = {"ROS_LOCALHOST_ONLY": "1", "ROS_DOMAIN_ID": str(fresh_domain_id()),
            "CYCLONEDDS_URI": LO_ONLY, "HYBRID_TEAM_BACKEND": "dds"}
     for k, v in env.items():
         monkeypatch.setenv(k, v)

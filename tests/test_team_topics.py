@@ -2,7 +2,6 @@
 the agents' messages batched in one array per team and step gives bit-for-bit the same closed loop
 as one topic per agent; the recording is read with rosbags (not our reader) and with load_run;
 a malformed element of a state array is dropped and counted, the rest of the array is used."""
-import random
 import threading
 from pathlib import Path
 
@@ -13,6 +12,7 @@ from rosbags.highlevel import AnyReader
 
 from hybrid_team_sim.launcher import launch
 from hybrid_team_sim.recording.bag import load_run
+from conftest import fresh_domain_id
 
 SMALL = Path("tests/data/scenario_small.yaml")
 pytestmark = pytest.mark.slow
@@ -51,7 +51,7 @@ def both_runs(tmp_path_factory):
     out = {}
     for topics in ("per_agent", "per_team"):
         bag = d / f"{topics}.mcap"
-        res = launch(_scenario(d, topics, topics), record=str(bag), domain_id=random.randint(100, 200),
+        res = launch(_scenario(d, topics, topics), record=str(bag), domain_id=fresh_domain_id(),
                      localhost=True, log=lambda m: None)
         out[topics] = (res, bag, _per_agent_view(bag))
     return out
@@ -107,7 +107,7 @@ def test_per_team_simulators_with_per_team_topics_agree_with_one_simulator(both_
     topics while the teams' messages are batched."""
     bag = tmp_path / "split.mcap"
     res = launch(_scenario(tmp_path, "split", "per_team", simulators="per_team"), record=str(bag),
-                 domain_id=random.randint(100, 200), localhost=True, log=lambda m: None)
+                 domain_id=fresh_domain_id(), localhost=True, log=lambda m: None)
     s = res["summary"]
     assert s["completed"] and res["died"] == [] and len(s["per_simulator"]) == 2
     assert sum(s["misses"].values()) == 0 and s["external_state_misses"] == 0
@@ -145,7 +145,7 @@ def test_a_malformed_array_element_is_dropped_and_counted_the_others_are_used(tm
     from hybrid_team_control.transport.node import create_node
 
     monkeypatch.setenv("ROS_LOCALHOST_ONLY", "1")
-    dom = random.randint(100, 200)
+    dom = fresh_domain_id()
     bag = tmp_path / "bad.mcap"
     result = {}
     sc = _scenario(tmp_path, "bad", "per_team", duration=4.0, agents_per_process=3)

@@ -2,7 +2,7 @@
 seen by a raw Cyclone DDS participant that knows nothing of our code (rmw_cyclonedds_cpp's
 conventions: `rt/` topics, `pkg::msg::dds_::Name_` types, plain little-endian CDR).
 
-Every networked test uses its own random ROS_DOMAIN_ID in 100..200 and ROS_LOCALHOST_ONLY=1.
+Every networked test uses its own ROS_DOMAIN_ID in 100..200 (conftest.fresh_domain_id) and ROS_LOCALHOST_ONLY=1.
 """
 
 import json
@@ -23,6 +23,7 @@ from cyclonedds.idl.annotations import final
 from hybrid_team_control.transport import idl, msg_defs, node as node_mod, qos
 from hybrid_team_control.transport import (BackendUnavailable, create_node, from_dict,
                                            message_type, select_backend, to_dict)
+from conftest import fresh_domain_id
 
 MSG_DIR = Path(__file__).resolve().parents[1] / "ros_ws" / "src" / "hybrid_team_msgs" / "msg"
 OUR_TYPES = sorted(f"hybrid_team_msgs/msg/{p.stem}" for p in MSG_DIR.glob("*.msg"))
@@ -357,7 +358,7 @@ def test_rclpy_not_imported_by_the_dds_path():
             "print('rclpy' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=30,
                          env=dict(os.environ, ROS_LOCALHOST_ONLY="1",
-                                  ROS_DOMAIN_ID=str(random.randint(100, 200))))
+                                  ROS_DOMAIN_ID=str(fresh_domain_id())))
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "False"
 
