@@ -370,7 +370,7 @@ def test_domain_isolation(domain):
     pub = _child("pub", TOPIC)
     try:
         same = create_node("same", args=[])
-        other = create_node("other", args=[], domain_id=domain + 1)
+        other = create_node("other", args=[], domain_id=fresh_domain_id())
         got_same, got_other = [], []
         s1 = same.create_subscription("hybrid_team_msgs/AgentState", TOPIC, got_same.append)
         s2 = other.create_subscription("hybrid_team_msgs/AgentState", TOPIC, got_other.append)
@@ -381,6 +381,20 @@ def test_domain_isolation(domain):
         other.destroy()
     finally:
         _stop(pub)
+
+
+def test_a_domain_held_by_a_raw_participant_is_a_clear_error(domain):
+    """A raw cyclonedds participant already holds the domain in this process: the wrapper cannot
+    create it again with the discovery settings, and says so (not the 32-participant hint)."""
+    from cyclonedds.domain import DomainParticipant
+    dp = DomainParticipant(domain)
+    try:
+        with pytest.raises(RuntimeError, match=f"cannot join DDS domain {domain}: .*created outside this wrapper"):
+            create_node("late", args=[])
+    finally:
+        dp.__del__()                     # cyclonedds deletes the entity here; the domain goes with it
+    node = create_node("after", args=[])  # the domain is free again
+    node.destroy()
 
 
 def test_composition_timers_names_and_parameters(domain):

@@ -246,10 +246,17 @@ class _Domain:
             self.domain = Domain(domain_id, config) if config is not None else None
             self.participant = DomainParticipant(domain_id, qos=Qos(Policy.Userdata(b"enclave=/;")))
         except DDSException as exc:
-            hint = (" With localhost-only discovery (as rmw_cyclonedds_cpp configures it) a host has"
-                    " room for 32 participants (processes) per domain: compose nodes into fewer"
-                    " processes or raise <MaxAutoParticipantIndex> via CYCLONEDDS_URI."
-                    if config and "ParticipantIndex>auto" in config else "")
+            if "PRECONDITION_NOT_MET" in str(exc):
+                hint = (" This process already holds the domain through a participant created outside"
+                        " this wrapper (e.g. a raw cyclonedds DomainParticipant): it cannot be created"
+                        " again with the discovery settings; delete that participant first or use"
+                        " another ROS_DOMAIN_ID.")
+            elif config and "ParticipantIndex>auto" in config:
+                hint = (" With localhost-only discovery (as rmw_cyclonedds_cpp configures it) a host has"
+                        " room for 32 participants (processes) per domain: compose nodes into fewer"
+                        " processes or raise <MaxAutoParticipantIndex> via CYCLONEDDS_URI.")
+            else:
+                hint = ""
             raise RuntimeError(f"cannot join DDS domain {domain_id}: {exc}.{hint}") from exc
         self.domain_id, self.topics, self.refs = domain_id, {}, 0
 
