@@ -36,7 +36,7 @@ import pinocchio as pin
 
 from . import biped_kernels as kern
 from .params import BipedParams, fingerprint, load_biped
-from .validation import as_vector
+from .validation import as_vector, shaped_vector
 
 N_Q = 12
 N_TASK = 8
@@ -59,10 +59,8 @@ _JB_SRC = [np.array([_ROWS[r] * 12 + 6 * leg + c for r in range(4) for c in rang
 
 
 def _shaped(name: str, value, size: int = 12) -> np.ndarray:
-    """Type/shape half of as_vector; finiteness is checked on the result (see _finite_or_raise)."""
-    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (size,):
-        return value
-    return as_vector(name, value, size)
+    """shaped_vector, 12 entries unless said; finiteness is checked on the result (_finite_or_raise)."""
+    return shaped_vector(name, value, size)
 
 
 def _finite_or_raise(result: np.ndarray, named) -> np.ndarray:

@@ -36,7 +36,7 @@ import numpy as np
 
 from . import tractor_trailer_kernels as kern
 from .params import TractorTrailerParams, fingerprint, load_tractor_trailer
-from .validation import as_vector
+from .validation import as_vector, shaped_vector
 
 N_X = 4       # X_t
 N_V = 2       # V_t
@@ -51,13 +51,6 @@ class _Body:
     yaw_index: int          # which heading its yaw inertia follows (2: phi1, 3: phi0)
     a1: np.ndarray          # offset in the trailer frame
     a0: np.ndarray          # offset in the tractor frame
-
-
-def _shaped(name: str, value, size: int) -> np.ndarray:
-    """Type/shape half of as_vector (finiteness is checked only when the compiled step fails)."""
-    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (size,):
-        return value
-    return as_vector(name, value, size)
 
 
 def _rot(phi: float) -> np.ndarray:
@@ -276,7 +269,7 @@ class TractorTrailer:
         in one compiled call; the same as RK4 over `dynamics`.  A non-finite input raises
         ValueError, a non-finite state FloatingPointError (PlantSimulator.advance marks the agent
         failed)."""
-        X, U, w = _shaped("X_0", X, N_STATE), _shaped("U", U, N_U), _shaped("w", w, N_STATE)
+        X, U, w = shaped_vector("X_0", X, N_STATE), shaped_vector("U", U, N_U), shaped_vector("w", w, N_STATE)
         out = np.empty(N_STATE)
         if kern.rk4_step(X, U, w, float(h), int(substeps), self._consts, out):
             return out

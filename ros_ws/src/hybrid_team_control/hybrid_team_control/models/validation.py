@@ -24,6 +24,15 @@ def as_vector(name: str, value: Any, size: int) -> np.ndarray:
     return arr
 
 
+def shaped_vector(name: str, value: Any, size: int) -> np.ndarray:
+    """The type/shape half of `as_vector`: a float64 vector of length `size` (ValueError naming
+    `name` otherwise), its finiteness left to the caller (a compiled step that reports non-finite
+    results, after which `as_vector` names the offending input)."""
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (size,):
+        return value
+    return as_vector(name, value, size)
+
+
 def require_keys(mapping: Mapping[str, Any], keys: Iterable[str], where: str) -> None:
     """Raise ValueError naming the first missing or unknown key of `mapping`."""
     if not isinstance(mapping, Mapping):
