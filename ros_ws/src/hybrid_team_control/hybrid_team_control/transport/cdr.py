@@ -357,20 +357,78 @@ def _ename(f):
     return f.type if f.is_primitive else f.type.split("/")[-1]
 
 
+class _Emit:
+    """What the encoder and the decoder generators share: temporaries, the traced variant's field
+    markers and try/except frame, the checks both emit, and where a primitive goes in a packed run."""
+
+    def __init__(self, src, trace):
+        self.src, self.trace, self.ind, self._n = src, trace, 1, 0
+
+    def tmp(self) -> str:
+        self._n += 1
+        return f"t{self._n}"
+
+    def open(self) -> None:
+        """The traced variant's frame: `w` names the field being processed."""
+        if self.trace:
+            self.src(1, "w = ''")
+            self.src(1, "try:")
+            self.ind = 2
+
+    def close(self) -> None:
+        """Every failure inside the frame becomes a _FieldError naming `w`."""
+        if self.trace:
+            for indent, line in ((1, "except _FieldError:"), (2, "raise"), (1, "except _Bad as e:"),
+                                 (2, "raise _FieldError(w + e.sub, e.msg) from None"),
+                                 (1, "except Exception as e:"),
+                                 (2, "raise _FieldError(_where(w, e), _describe(e)) from None")):
+                self.src(indent, line)
+
+    def marker(self, op, suffix: str = "") -> None:
+        if self.trace:
+            self.src(self.ind, f"w = {'.'.join(op.path)!r}{suffix}")
+
+    def item_marker(self, op, i: str, ind: int) -> None:
+        if self.trace:
+            self.src(ind, f"w = {'.'.join(op.path)!r} + '[%d]' % {i}")
+
+    def bound_check(self, n: str, op) -> None:
+        if op.bound is not None:
+            self.src(self.ind, f"if {n} > {op.bound}: raise _Bad('%d elements exceed the bound {op.bound}' % {n})")
+
+    def element(self, ind: int, call: str) -> None:
+        """A nested message's generated function; traced, its failure is named under this element."""
+        if self.trace:
+            self.src(ind, "try:")
+            self.src(ind + 1, call)
+            self.src(ind, "except _FieldError as e:")
+            self.src(ind + 1, "raise _FieldError(w + '.' + e.path if e.path else w, e.msg) from None")
+        else:
+            self.src(ind, call)
+
+    def prim_slot(self, state, op, flush, pad) -> tuple:
+        """(static pad, new state) of a primitive joining the packed run; a run-time pad (or the
+        traced variant, one field per run) closes the run first."""
+        p, st = _align(state, op.size)
+        if p is None or self.trace:
+            flush()
+            if p is None:
+                pad(None, op.size)
+                p = 0
+        return p, _adv(st, op.size)
+
+
 def _gen_encode(src, fn, type_name, ops, entry, trace, root, elem_fns):
     """Emit an encoder. root: `fn(m) -> bytearray`; element: `fn(b, m)` appending to b."""
-    ind = 1
     if root:
         src(0, f"def {fn}(m):")
         src(1, "b = bytearray(_HDR)")
     else:
         src(0, f"def {fn}(b, m):")
-    if trace:
-        src(1, "w = ''")
-        src(1, "try:")
-        ind = 2
+    em = _Emit(src, trace)
+    em.open()
+    ind, tmp, marker = em.ind, em.tmp, em.marker
     objs = {(): "m"}
-    counter = [0]
 
     def obj(path):
         if path not in objs:
@@ -384,10 +442,6 @@ def _gen_encode(src, fn, type_name, ops, entry, trace, root, elem_fns):
 
     def expr(op):
         return f"{obj(op.path[:-1])}.{op.path[-1]}"
-
-    def tmp():
-        counter[0] += 1
-        return f"t{counter[0]}"
 
     run = []                                   # pending [(pad, code, arg expression)]
 
@@ -407,20 +461,11 @@ def _gen_encode(src, fn, type_name, ops, entry, trace, root, elem_fns):
         elif p:
             src(i, f"b += _Z[{p}]")
 
-    def marker(op, suffix=""):
-        if trace:
-            src(ind, f"w = {'.'.join(op.path)!r}{suffix}")
-
     state = entry
     for op in ops:
         f, tname = op.f, _ename(op.f)
         if op.kind == "prim":
-            p, st = _align(state, op.size)
-            if p is None or trace:
-                flush()
-                if p is None:
-                    pad(None, op.size)
-                    p = 0
+            p, state = em.prim_slot(state, op, flush, pad)
             e = expr(op)                       # parent fetches first: they set their own marker
             marker(op)
             if f.type == "byte":
@@ -430,7 +475,6 @@ def _gen_encode(src, fn, type_name, ops, entry, trace, root, elem_fns):
             elif f.type == "bool":
                 e = f"_cb({e})"
             run.append((p, op.code, e))
-            state = _adv(st, op.size)
             if trace:
                 flush()
             continue
@@ -472,8 +516,7 @@ def _gen_encode(src, fn, type_name, ops, entry, trace, root, elem_fns):
                 src(ind, f"b += {x}")
                 state = _adv(st, op.size * op.n)
             else:
-                if op.bound is not None:
-                    src(ind, f"if {n} > {op.bound}: raise _Bad('%d elements exceed the bound {op.bound}' % {n})")
+                em.bound_check(n, op)
                 p, state = _align(state, 4)
                 pad(p, 4)
                 src(ind, f"b += _U32({n})")
@@ -506,15 +549,13 @@ def _gen_encode(src, fn, type_name, ops, entry, trace, root, elem_fns):
             if op.kind in ("sarr", "marr"):
                 src(ind, f"if {n} != {op.n}: raise _Bad('expected exactly {op.n} elements, got %d' % {n})")
             else:
-                if op.bound is not None:
-                    src(ind, f"if {n} > {op.bound}: raise _Bad('%d elements exceed the bound {op.bound}' % {n})")
+                em.bound_check(n, op)
                 p, state = _align(state, 4)
                 pad(p, 4)
                 src(ind, f"b += _U32({n})")
             i, x = tmp(), tmp()
             src(ind, f"for {i}, {x} in enumerate({v}):")
-            if trace:
-                src(ind + 1, f"w = {'.'.join(op.path)!r} + '[%d]' % {i}")
+            em.item_marker(op, i, ind + 1)
             if is_str:
                 if trace:
                     src(ind + 1, f"{x} = _string({x})")
@@ -526,23 +567,10 @@ def _gen_encode(src, fn, type_name, ops, entry, trace, root, elem_fns):
                 src(ind + 1, f"b += {x}")
                 src(ind + 1, "b += b'\\x00'")
             else:
-                sub = elem_fns(op.f.type)
-                if trace:
-                    src(ind + 1, "try:")
-                    src(ind + 2, f"{sub}(b, {x})")
-                    src(ind + 1, "except _FieldError as e:")
-                    src(ind + 2, "raise _FieldError(w + '.' + e.path if e.path else w, e.msg) from None")
-                else:
-                    src(ind + 1, f"{sub}(b, {x})")
+                em.element(ind + 1, f"{elem_fns(op.f.type)}(b, {x})")
             state = _UNKNOWN
     flush()
-    if trace:
-        src(1, "except _FieldError:")
-        src(2, "raise")
-        src(1, "except _Bad as e:")
-        src(2, "raise _FieldError(w + e.sub, e.msg) from None")
-        src(1, "except Exception as e:")
-        src(2, "raise _FieldError(_where(w, e), _describe(e)) from None")
+    em.close()
     if root:
         src(1, "return b")
     src(0, "")
@@ -558,18 +586,10 @@ def _gen_decode(src, fn, type_name, ops, structs, entry, trace, root, elem_fns, 
         src(1, "p = 4")
     else:
         src(0, f"def {fn}(d, p, L):")
-    ind = 1
-    if trace:
-        src(1, "w = ''")
-        src(1, "try:")
-        ind = 2
+    em = _Emit(src, trace)
+    em.open()
+    ind, tmp, marker = em.ind, em.tmp, em.marker
     var = {}
-    counter = [0]
-
-    def tmp():
-        counter[0] += 1
-        return f"t{counter[0]}"
-
     run = []                                 # pending [(pad, code, var)]
 
     def flush():
@@ -588,10 +608,6 @@ def _gen_decode(src, fn, type_name, ops, structs, entry, trace, root, elem_fns, 
         elif p:
             src(i, f"p += {p}")
 
-    def marker(op, suffix=""):
-        if trace:
-            src(ind, f"w = {'.'.join(op.path)!r}{suffix}")
-
     def u32(into):
         src(ind, f"{into}, = _U32F{E == '>' and 'B' or 'L'}(d, p)")
         src(ind, "p += 4")
@@ -603,15 +619,9 @@ def _gen_decode(src, fn, type_name, ops, structs, entry, trace, root, elem_fns, 
         v = f"v{len(var)}"
         var[op.path] = v
         if op.kind == "prim":
-            p, st = _align(state, op.size)
-            if p is None or trace:
-                flush()
-                if p is None:
-                    pad(None, op.size)
-                    p = 0
+            p, state = em.prim_slot(state, op, flush, pad)
             marker(op)
             run.append((p, op.code, v))
-            state = _adv(st, op.size)
             if trace:
                 flush()
             continue
@@ -652,8 +662,7 @@ def _gen_decode(src, fn, type_name, ops, structs, entry, trace, root, elem_fns, 
                 n = tmp()
                 u32(n)
                 state = _adv(state, 4)
-                if op.bound is not None:
-                    src(ind, f"if {n} > {op.bound}: raise _Bad('%d elements exceed the bound {op.bound}' % {n})")
+                em.bound_check(n, op)
                 src(ind, f"if {n}:")
                 p, st = _align(state, op.size)
                 pad(p, op.size, ind + 1)
@@ -681,16 +690,14 @@ def _gen_decode(src, fn, type_name, ops, structs, entry, trace, root, elem_fns, 
                 p, state = _align(state, 4)
                 pad(p, 4)
                 u32(n)
-                if op.bound is not None:
-                    src(ind, f"if {n} > {op.bound}: raise _Bad('%d elements exceed the bound {op.bound}' % {n})")
+                em.bound_check(n, op)
                 src(ind, f"if {n} * {minsize} > L - p: raise _Bad('count %d does not fit in the %d bytes left' % ({n}, L - p))")
             else:
                 src(ind, f"{n} = {op.n}")
             src(ind, f"{v} = []")
             i = tmp()
             src(ind, f"for {i} in range({n}):")
-            if trace:
-                src(ind + 1, f"w = {'.'.join(op.path)!r} + '[%d]' % {i}")
+            em.item_marker(op, i, ind + 1)
             if is_str:
                 k, e, s = tmp(), tmp(), tmp()
                 src(ind + 1, "p += -p & 3")
@@ -704,14 +711,8 @@ def _gen_decode(src, fn, type_name, ops, structs, entry, trace, root, elem_fns, 
                 src(ind + 1, f"{v}.append({s}.decode())")
                 src(ind + 1, f"p = {e}")
             else:
-                sub, x = elem_fns(op.f.type), tmp()
-                if trace:
-                    src(ind + 1, "try:")
-                    src(ind + 2, f"{x}, p = {sub}(d, p, L)")
-                    src(ind + 1, "except _FieldError as e:")
-                    src(ind + 2, "raise _FieldError(w + '.' + e.path if e.path else w, e.msg) from None")
-                else:
-                    src(ind + 1, f"{x}, p = {sub}(d, p, L)")
+                x = tmp()
+                em.element(ind + 1, f"{x}, p = {elem_fns(op.f.type)}(d, p, L)")
                 src(ind + 1, f"{v}.append({x})")
             state = _UNKNOWN
     flush()
@@ -723,13 +724,7 @@ def _gen_decode(src, fn, type_name, ops, structs, entry, trace, root, elem_fns, 
         for name, p in members:
             src(ind, f"{o}.{name} = {var[p]}")
         var[path] = o
-    if trace:
-        src(1, "except _FieldError:")
-        src(2, "raise")
-        src(1, "except _Bad as e:")
-        src(2, "raise _FieldError(w + e.sub, e.msg) from None")
-        src(1, "except Exception as e:")
-        src(2, "raise _FieldError(_where(w, e), _describe(e)) from None")
+    em.close()
     src(1, f"return {var[()]}" if root else f"return {var[()]}, p")
     src(0, "")
 
