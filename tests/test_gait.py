@@ -154,6 +154,24 @@ def test_error_system_hooks_default_to_the_previous_behaviour(model):
     assert np.allclose(walking.torque(e, u, 1.3), model.inverse_dynamics(Vhd_dot + u, X[15:27], X[:12]))
 
 
+def test_the_body_is_walked_at_the_position_corrected_command(model):
+    """V_hd walks the body at xdot_d - k_x (X_R - X_d) (heading error wrapped, N29): the gait's
+    V_hd at that command; with k_x = 0 at xdot_d itself (the gait of N22)."""
+    rng = np.random.default_rng(5)
+    q = model.params.standing_posture + rng.uniform(-0.05, 0.05, 12)
+    Vh = rng.uniform(-0.05, 0.05, 12)
+    X_r = consistent_reference(2.0)
+    pose = X_r[:3] + np.array([0.08, -0.05, 0.04 + 2 * math.pi])      # a heading several turns off
+    for kx in (0.0, 0.5, 2.0):
+        gait = Gait(model, position_gain=kx)
+        Vhd, _ = gait.desired_hybrid_velocity(2.0, q, pose, Vh, X_r)
+        command = X_r[3:6] - kx * np.array([0.08, -0.05, 0.04])
+        assert np.allclose(Vhd, gait.hybrid_velocity(2.0, q, pose[2], command), atol=1e-12)
+        assert np.allclose(model.locomotion_map(pose[2], q) @ Vhd[:8], command, atol=1e-12)
+    with pytest.raises(ValueError, match="position_gain"):
+        GaitParams(position_gain=-1.0)
+
+
 def test_gait_params_are_validated():
     with pytest.raises(ValueError, match="step_period"):
         GaitParams(step_period=0.0)
@@ -173,19 +191,22 @@ def follower_gains(tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_follower_walks_a_line_and_a_turn_on_the_true_plant(follower_gains):
+@pytest.mark.parametrize("position_gain, late_error_bound", [(0.0, 0.08), (0.5, 0.03)])
+def test_follower_walks_a_line_and_a_turn_on_the_true_plant(follower_gains, position_gain, late_error_bound):
     """One follower, true plant (+/-10 % masses, joint friction), controller AgentController (100 Hz,
     ZOH torque), RK4 at 2 ms, 30 s: 0.15 m/s straight, then a gentle turn (trailer-point reference of
     a spline path, yaw rate up to ~0.06 rad/s), starting 0.12 m / 0.05 rad off the reference.
-    Measured (N22): max |q - q*| 0.40 rad (hip pitch / knee / ankle pitch), <= 0.03 rad elsewhere;
-    cond(J_b) <= 24.3; position error 0.112 m -> <= 0.049 m after 15 s; |phi~| <= 0.01 rad after 15 s;
-    |tau| <= 38 N m.  Bounds below leave margin."""
+    Measured without the gait's position correction (N22): max |q - q*| 0.40 rad (hip pitch / knee /
+    ankle pitch), <= 0.03 rad elsewhere; cond(J_b) <= 24.3; position error 0.112 m -> <= 0.049 m after
+    15 s; |phi~| <= 0.01 rad after 15 s; |tau| <= 38 N m. With it (k_x = 0.5 1/s, N29): position error
+    <= 0.013 m and |phi~| <= 0.005 rad after 15 s, hip yaw/roll <= 0.043 rad, the rest as without. Bounds below leave margin."""
     cfg = {"leader_path": {"type": "waypoints", "points": [[0, 0], [1, 0], [2, 0], [3, 0.2], [3.8, 0.7], [4.4, 1.4]],
                            "speed": 0.15, "ramp_time": 2.0, "duration": 60.0},
            "teams": [{"followers": [{"offset": [-0.5, 0.5]}]}]}
     plan = FormationPlan.from_config(cfg, load_tractor_trailer().d)
     ctrl = AgentController.create("team1/follower1", "follower", follower_gains, 0.01)
-    assert isinstance(ctrl.es.gait, Gait)
+    assert isinstance(ctrl.es.gait, Gait) and ctrl.es.gait.params.position_gain == 0.5     # the default
+    ctrl.es.gait = Gait(ctrl.es.model, position_gain=position_gain)
     plant = Biped(load_biped(true_plant=True))
     q_star = plant.params.standing_posture
     X = np.r_[q_star, plan.follower_input(1, 1, 0.0)[:3] + [0.1, -0.05, 0.05], np.zeros(12)]
@@ -209,7 +230,7 @@ def test_follower_walks_a_line_and_a_turn_on_the_true_plant(follower_gains):
     assert dq[:, [0, 1, 2, 3, 10, 11]].max() < 0.1  # hip yaw, hip roll, ankle roll
     assert max(cond) < 40.0
     assert np.abs(ankle_x).max() < 0.08            # the feet stay under the hips
-    assert pos_err[0] > 0.1 and pos_err[late].max() < 0.08
+    assert pos_err[0] > 0.1 and pos_err[late].max() < late_error_bound
     assert phi_err[late].max() < 0.03
     assert max(tau) < 80.0
     # it did walk the path: the reference went > 3.5 m and turned by > 0.5 rad, the robot with it

@@ -286,7 +286,8 @@ class FollowerErrorSystem:
         if self.gait is not None and t is not None:
             key = (id(self.gait), float(t), e.tobytes())
             if self._gait_cache is None or self._gait_cache[0] != key:   # one control step: 1 evaluation
-                self._gait_cache = (key, self.gait.desired_hybrid_velocity(t, q, phi, Vh, X_r))
+                pose = np.r_[X_r[:2] + self.transform(X_r).T[:2, :2] @ e[21:23], phi]   # X_R of e (44)
+                self._gait_cache = (key, self.gait.desired_hybrid_velocity(t, q, pose, Vh, X_r))
             return tuple(a.copy() for a in self._gait_cache[1])
         xd_dot, xd_ddot = X_r[3:6], X_r[6:9]
         Gd = m.locomotion_right_inverse(phi, q)

@@ -38,6 +38,11 @@ deterministic.
 
   with the model's own G(phi_R, q) (smooth stance weights on the actual ankle heights), so
   G V_leg,d = Xdot_d exactly whatever the weights are: the swing motion does not disturb the body.
+* Commanded body motion.  The body is walked at xdot_c = xdot_d - k_x (X_R - X_d) (heading error
+  wrapped, k_x = `position_gain`), not at xdot_d alone: the stepping realises a velocity, and
+  without the correction the position error under a constant load (the true plant's +-10 %
+  masses, friction) is left to the PDC law's weak position feedback (N29).  Xdot_d above means
+  xdot_c.
 * Redundant joints keep the soles parallel to the torso: qdot_red = RED_FROM_TASK J_b^{-1} V_leg,d
   - k_red P qtilde_red (d/dt qtilde_red = -k_red qtilde_red), P = S5[8:, 8:]^{-1}.
 * Standing still (xdot_d = 0): the gait steps in place (u = 0, Delta = 0); that keeps re-centring the
@@ -82,6 +87,7 @@ class GaitParams:
     redundant_gain: float = 2.0       # k_red: qtilde_red -> 0 [1/s]
     feedback_ramp: float = 0.2        # width of the swing feedback window's ramps (fraction of p)
     fd_step: float = 1e-6             # central-difference step of dV_hd/dt [s]
+    position_gain: float = 0.5        # k_x: commanded body velocity xdot_d - k_x (X_R - X_d) [1/s] (N29)
 
     def __post_init__(self):
         def check(name, ok):
@@ -90,7 +96,7 @@ class GaitParams:
                 raise ValueError(f"gait.{name}: invalid value {v!r}")
         for name in ("step_period", "max_step_length", "max_turn_step", "fd_step"):
             check(name, lambda v: v > 0)
-        for name in ("swing_height", "swing_gain", "height_gain", "redundant_gain"):
+        for name in ("swing_height", "swing_gain", "height_gain", "redundant_gain", "position_gain"):
             check(name, lambda v: v >= 0)
         check("double_support", lambda v: 0 <= v < 1)
         check("lift_fraction", lambda v: 0 <= v < 0.5)
@@ -169,12 +175,14 @@ class Gait:
                            int(k), bool(swinging), self.constants, out)
         return out
 
-    def desired_hybrid_velocity(self, t: float, q, phi_R: float, V_h, X_r):
-        """(V_hd, dV_hd/dt) at time t and state (q, phi_R, V_h), reference-model state X_r (28).
+    def desired_hybrid_velocity(self, t: float, q, pose, V_h, X_r):
+        """(V_hd, dV_hd/dt) at time t and state (q, X_R = pose = [x_R, y_R, phi_R], V_h),
+        reference-model state X_r (28).
 
-        dV_hd/dt is the derivative along the current motion: qdot = J_E V_h, phidot_R from G V_leg,
-        xddot_d = X_r[6:9] (the reference state's consistent acceleration, N14/N16)."""
+        The body is walked at xdot_d - k_x (X_R - X_d) (position_gain, N29). dV_hd/dt is the
+        derivative along the current motion: qdot = J_E V_h, dX_R/dt = G V_leg, xddot_d = X_r[6:9]
+        (the reference state's consistent acceleration, N14/N16)."""
         Vhd, dVhd = np.empty(12), np.empty(12)
-        gk.desired_hybrid_velocity(float(t), as_vector("q", q, 12), float(phi_R), as_vector("V_h", V_h, 12),
-                                   as_vector("X_r", X_r, 9), self.constants, Vhd, dVhd)
+        gk.desired_hybrid_velocity(float(t), as_vector("q", q, 12), as_vector("pose", pose, 3),
+                                   as_vector("V_h", V_h, 12), as_vector("X_r", X_r, 9), self.constants, Vhd, dVhd)
         return Vhd, dVhd

@@ -19,8 +19,9 @@ kernel_cache.drop_stale(__file__, biped_kernels.__file__)
 
 # layout of the packed gait parameters gp
 GP_FIELDS = ("step_period", "swing_height", "max_step_length", "max_turn_step", "double_support",
-             "lift_fraction", "swing_gain", "height_gain", "redundant_gain", "feedback_ramp", "fd_step")
-(T_S, H, MAX_STEP, MAX_TURN, D_SUP, LIFT, K_SW, K_Z, K_RED, RAMP, FD) = range(len(GP_FIELDS))
+             "lift_fraction", "swing_gain", "height_gain", "redundant_gain", "feedback_ramp", "fd_step",
+             "position_gain")
+(T_S, H, MAX_STEP, MAX_TURN, D_SUP, LIFT, K_SW, K_Z, K_RED, RAMP, FD, K_POS) = range(len(GP_FIELDS))
 # swing plan vector: position (3), velocity (3), sweep u (2), yaw, yaw rate, feedback window W
 PLAN_SIZE = 11
 
@@ -221,22 +222,30 @@ def hybrid_velocity(t, q, phi, xd, k, swinging, C, out):
 
 
 @njit(cache=True)
-def desired_hybrid_velocity(t, q, phi, Vh, X_r, C, Vhd, dVhd):
-    """(V_hd, dV_hd/dt) at (t, q, phi_R, V_h, X_r): dV_hd/dt is the central difference along the
-    current motion (1, qdot = J_E V_h, phidot_R = (G V_leg)_3, xddot_d = X_r[6:9]) within the
-    active plan piece."""
+def desired_hybrid_velocity(t, q, pose, Vh, X_r, C, Vhd, dVhd):
+    """(V_hd, dV_hd/dt) at (t, q, X_R = pose, V_h, X_r). The gait walks the body at the commanded
+    velocity xdot_c = xdot_d - k_x (X_R - X_d) (heading error wrapped; k_x = position_gain, N29);
+    dV_hd/dt is the central difference along the current motion (1, qdot = J_E V_h, phidot_R =
+    (G V_leg)_3, xddot_c = xddot_d - k_x (G V_leg - xdot_d), xddot_d = X_r[6:9]) within the active
+    plan piece."""
     gp, geom, eps = C[0], C[1], C[2]
+    phi = pose[2]
     qdot, vb = np.empty(12), np.empty(3)
     O, A, ank = np.empty((2, 4, 3)), np.empty((2, 4, 3)), np.empty(6)
-    flow_kinematics(q, Vh, geom, eps, 0.0, qdot, vb, O, A, ank)
+    flow_kinematics(q, Vh, geom, eps, phi, qdot, vb, O, A, ank)          # vb = dX_R/dt = G V_leg (16)
     wl, wr, _ = stance_weights(ank, eps)
     phidot = -(wl * Vh[3] + wr * Vh[7])
     k, swinging = branch(t, gp)
     h = gp[FD]
-    xd = X_r[3:6]
+    kx = gp[K_POS]
+    xd, xdd = np.empty(3), np.empty(3)
+    for i in range(3):
+        err = pose[i] - X_r[i] if i < 2 else wrap(pose[2] - X_r[2])
+        xd[i] = X_r[3 + i] - kx * err
+        xdd[i] = X_r[6 + i] - kx * (vb[i] - X_r[3 + i])
     hybrid_velocity(t, q, phi, xd, k, swinging, C, Vhd)
     Vp, Vm = np.empty(12), np.empty(12)
-    hybrid_velocity(t + h, q + h * qdot, phi + h * phidot, xd + h * X_r[6:9], k, swinging, C, Vp)
-    hybrid_velocity(t - h, q - h * qdot, phi - h * phidot, xd - h * X_r[6:9], k, swinging, C, Vm)
+    hybrid_velocity(t + h, q + h * qdot, phi + h * phidot, xd + h * xdd, k, swinging, C, Vp)
+    hybrid_velocity(t - h, q - h * qdot, phi - h * phidot, xd - h * xdd, k, swinging, C, Vm)
     for i in range(12):
         dVhd[i] = (Vp[i] - Vm[i]) / (2.0 * h)
