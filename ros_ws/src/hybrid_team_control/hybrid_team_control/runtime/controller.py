@@ -18,7 +18,7 @@ from ..design.error_system import FollowerErrorSystem, LeaderErrorSystem
 from ..design.gait import Gait
 from ..design.gains import PDCLaw
 from ..design import reference_kernels as rk
-from ..design.reference import N_R, ReferenceModel, trailer_planar_from_leader
+from ..design.reference import N_R, ReferenceModel
 from ..models.biped import Biped
 from ..models.params import load_biped, load_tractor_trailer
 from ..models.tractor_trailer import TractorTrailer
@@ -171,12 +171,6 @@ class AgentController:
         self.refs.add(ReferenceSample(float(t), r01, off))
         return True
 
-    def reference_input(self, s: ReferenceSample) -> np.ndarray:
-        """(29) r_{0,i} = r_{0,1} + d_{0,i}; (30) r_{j,i} = trailer point of r_{0,i} + d_{j,i}."""
-        if self.role == "leader":
-            return s.r01 + s.offset
-        return trailer_planar_from_leader(s.r01, self.hitch_length) + s.offset
-
     def has_reference(self, t: float) -> bool:
         return self.refs.exact(t) is not None
 
@@ -204,8 +198,9 @@ class AgentController:
                 return None
             s = self.refs.latest_before(t)
             self.stale_steps += 1
-        # r (29)/(30) and X_r (27)/(28): the ZOH step from the last step, or the steady state at
-        # the start / on rejoining (Remark 1), in one compiled call (design/reference_kernels.py)
+        # r: (29) r_{0,i} = r_{0,1} + d_{0,i}, (30) r_{j,i} = trailer point of r_{0,i} + d_{j,i}; X_r
+        # (27)/(28): the ZOH step from the last step, or the steady state at the start / on
+        # rejoining (Remark 1); one compiled call (design/reference_kernels.py)
         rm, r, X_r = self.ref_model, np.empty(N_R), np.empty(N_R)
         S = rm.steady_state_gain
         if self.X_r is None or self.t_last is None or not (t > self.t_last):
