@@ -190,3 +190,20 @@ def test_per_agent_options_default_to_the_top_level_ones(tmp_path):
     assert cfg["agents"]["follower"]["model_error"] == "zero"
     assert cfg["agents"]["follower"]["lemma_rows"] == cfg["lemma_rows"] == "matched"
     assert cfg["agents"]["follower"]["model_error_coordinates"] is None
+
+
+def test_follower_certificates_cover_the_gait_position_correction():
+    """N29: the gait walks the body at xdot_d - k_x (X_R - X_d), which puts -k_x on the X~_R diagonal
+    of every vertex matrix; the stored W, Y still satisfy (76) / (78) at every vertex with the gait's
+    default k_x. The check can fail: H2 with k_x = 5 does not hold."""
+    from hybrid_team_control.design import pipeline as P
+    from hybrid_team_control.design.gait import GaitParams
+    for kind in ("hinf", "h2"):
+        rep = P.verify_artifact(GAINS / f"follower_{kind}.npz")
+        pc = rep["position_correction"]
+        assert pc["gain"] == GaitParams().position_gain == 0.5
+        assert len(pc["max_eig"]) == 128 and max(pc["max_eig"]) < 0 and rep["ok"]
+    bad = P.verify_artifact(GAINS / "follower_h2.npz", position_gain=5.0)
+    assert max(bad["position_correction"]["max_eig"]) > 0 and not bad["ok"]
+    assert "position_correction" not in P.verify_artifact(GAINS / "leader_hinf.npz")
+    assert "position_correction" not in P.verify_artifact(GAINS / "follower_hinf.npz", position_gain=0.0)

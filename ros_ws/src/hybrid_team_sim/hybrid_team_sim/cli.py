@@ -47,6 +47,10 @@ def _cmd_verify_gains(args) -> int:
             print(f"  {k:6d}  {lam:+.6e}")
         print(f"  min eigenvalue of W: {rep['min_eig_W']:+.6e}")
         print(f"  K_k = Y_k W^-1 reproduced: {rep['gains_match']}")
+        pc = rep.get("position_correction")
+        if pc:
+            print(f"  with the gait's position correction k_x = {pc['gain']:g} 1/s (N29): max eigenvalue over "
+                  f"the vertices {max(pc['max_eig']):+.6e}")
         print(f"  certificate: {'VALID' if rep['ok'] else 'NOT VALID'}")
         ok &= rep["ok"]
     return 0 if ok else 1

@@ -421,8 +421,16 @@ def load_artifact(path: str | Path) -> dict:
     return arrays
 
 
-def verify_artifact(path: str | Path) -> dict:
-    """Re-evaluate the stored certificate from the stored arrays alone (numpy eigenvalues)."""
+XR_TILDE = (21, 22, 23)       # X~_R of the follower error state e_j (44)
+
+
+def verify_artifact(path: str | Path, position_gain: float | None = None) -> dict:
+    """Re-evaluate the stored certificate from the stored arrays alone (numpy eigenvalues).
+
+    A follower artifact is also re-evaluated for the loop with the gait's position correction
+    (N29): it walks the body at xdot_d - k_x (X_R - X_d), which adds -k_x on the X~_R diagonal of
+    every vertex matrix A_k (the velocity state being V_h - V_hd); k_x = `position_gain`
+    (default: GaitParams().position_gain; 0 skips it). Both must hold for "ok"."""
     a = load_artifact(path)
     kind = str(a["design_kind"])
     A, W, Y = a["vertices_A"], a["W"], a["Y"]
@@ -432,18 +440,35 @@ def verify_artifact(path: str | Path) -> dict:
     rho = float(a["rho"]) if kind == "hinf" else None
     Rt = a["R"] + float(a["delta_eps"]) ** 2 * np.eye(a["R"].shape[0])
     E = a["lemma_rows"] if "lemma_rows" in a else None
-    max_eig = []
-    for k in range(L):
-        if kind == "hinf":
-            blk = lmi.hinf_lmi_blocks(W, Y[k], A[k], D[k], Am[k], a["g"], a["Qt"], Rt, a["delta_F"], rho, E)
-        else:
-            blk = lmi.h2_lmi_blocks(W, Y[k], A[k], a["g"], a["Qt"], Rt, a["delta_F"], E)
-        max_eig.append(float(np.linalg.eigvalsh(0.5 * (blk + blk.T)).max()))
-    min_w = float(np.linalg.eigvalsh(0.5 * (W + W.T)).min())
     keep = a["lmi_states"] if "lmi_states" in a else np.arange(W.shape[0])
+
+    def max_eigs(A):
+        out = []
+        for k in range(L):
+            if kind == "hinf":
+                blk = lmi.hinf_lmi_blocks(W, Y[k], A[k], D[k], Am[k], a["g"], a["Qt"], Rt, a["delta_F"], rho, E)
+            else:
+                blk = lmi.h2_lmi_blocks(W, Y[k], A[k], a["g"], a["Qt"], Rt, a["delta_F"], E)
+            out.append(float(np.linalg.eigvalsh(0.5 * (blk + blk.T)).max()))
+        return out
+    max_eig = max_eigs(A)
+    min_w = float(np.linalg.eigvalsh(0.5 * (W + W.T)).min())
     K = a["K"]
     others = np.setdiff1d(np.arange(K.shape[2]), keep)
     gains_ok = (all(np.allclose(K[k][:, keep], Y[k] @ np.linalg.inv(W), rtol=1e-6, atol=1e-9) for k in range(L))
                 and not np.any(K[:, :, others]))
-    return {"kind": kind, "agent_type": str(a["agent_type"]), "max_eig": max_eig, "min_eig_W": min_w,
-            "gains_match": gains_ok, "ok": bool(max(max_eig) < 0 and min_w > 0 and gains_ok)}
+    ok = bool(max(max_eig) < 0 and min_w > 0 and gains_ok)
+    rep = {"kind": kind, "agent_type": str(a["agent_type"]), "max_eig": max_eig, "min_eig_W": min_w,
+           "gains_match": gains_ok}
+    if rep["agent_type"] == "follower":
+        if position_gain is None:
+            from .gait import GaitParams
+            position_gain = GaitParams().position_gain
+        if position_gain and all(i in keep for i in XR_TILDE):
+            sel = np.zeros(len(keep))
+            sel[[list(keep).index(i) for i in XR_TILDE]] = 1.0
+            corrected = max_eigs(A - float(position_gain) * np.diag(sel))
+            rep["position_correction"] = {"gain": float(position_gain), "max_eig": corrected}
+            ok = ok and max(corrected) < 0
+    rep["ok"] = ok
+    return rep
