@@ -105,3 +105,27 @@ def test_missing_and_stale_gains_are_refused(tmp_path):
     (g / "leader_hinf.npz").write_bytes((g / "follower_hinf.npz").read_bytes())
     with pytest.raises(ScenarioError, match="is a follower design"):
         check_gains(load_scenario(p, check_gain_files=False))
+
+
+def test_the_gait_section_sets_the_followers_gait(tmp_path):
+    """`gait:` overrides GaitParams (N22, N29) for every follower controller; bad keys and values are
+    refused naming the key; a position gain the follower certificate does not hold with is refused
+    before anything starts (N29), a certified one (or 0, the gait of N22) is accepted."""
+    from hybrid_team_control.runtime.controller import AgentController
+    sc = load_scenario(_write(tmp_path, lambda c: None))
+    assert sc.gait_params.position_gain == 0.5 and sc.cfg["gait"]["step_period"] == 0.4     # the defaults
+    for bad, match in (({"stride": 0.1}, r"s.yaml: gait.stride: unknown key"),
+                       ({"position_gain": "fast"}, r"s.yaml: gait.position_gain: expected a number"),
+                       ({"position_gain": -1.0}, r"s.yaml: gait.position_gain: invalid value")):
+        with pytest.raises(ScenarioError, match=match):
+            load_scenario(_write(tmp_path, lambda c: c.update(gait=bad)))
+    committed = "design/gains"
+    sc0 = load_scenario(_write(tmp_path, lambda c: c.update(gait={"position_gain": 0.0}), gains_dir=committed))
+    spec = sc0.agent("team1/follower1")
+    ctrl = AgentController.create(spec.agent_id, "follower", spec.gains["hinf"], sc0.control_period,
+                                  gait_params=sc0.gait_params)
+    assert ctrl.es.gait.params.position_gain == 0.0
+    with pytest.raises(ScenarioError, match=r"gait.position_gain 5: the h2 follower certificate .* does not hold"):
+        load_scenario(_write(tmp_path, lambda c: (c.update(gait={"position_gain": 5.0}), c["gains"].update(kind="h2")),
+                             gains_dir=committed))
+    load_scenario(_write(tmp_path, lambda c: c.update(gait={"position_gain": 2.0}), gains_dir=committed))   # H-inf holds

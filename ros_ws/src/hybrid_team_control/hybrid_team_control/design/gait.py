@@ -111,7 +111,16 @@ class GaitParams:
         for k in cfg:
             if k not in known:
                 raise ValueError(f"{where}.{k}: unknown key (allowed: {sorted(known)})")
-        return cls(**{k: float(v) for k, v in cfg.items()})
+        values = {}
+        for k, v in cfg.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ValueError(f"{where}.{k}: expected a number, got {v!r}")
+            values[k] = float(v)
+        try:
+            return cls(**values)
+        except ValueError as exc:             # "gait.<name>: invalid value ...", named under `where`
+            msg = str(exc)
+            raise ValueError(f"{where}.{msg[len('gait.'):]}" if msg.startswith("gait.") else msg) from None
 
     def as_dict(self) -> dict:
         return asdict(self)

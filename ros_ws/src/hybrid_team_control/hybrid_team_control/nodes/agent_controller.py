@@ -36,7 +36,7 @@ class ControllerHost:
         for aid in agent_ids:
             spec = scenario.agent(aid)
             self.ctrl[aid] = AgentController.create(aid, spec.role, spec.gains[gain_kind], scenario.control_period,
-                                                    reference_rate=10.0)
+                                                    reference_rate=10.0, gait_params=scenario.gait_params)
         per_team = scenario.per_team_topics
         self.cmd_out = Outbox(node, "command", agent_ids, per_team, qos.STATE)
         self.diag_out = Outbox(node, "diagnostics", agent_ids, per_team, qos.STATE)

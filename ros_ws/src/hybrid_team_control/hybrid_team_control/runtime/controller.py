@@ -137,15 +137,17 @@ class AgentController:
         self.last_error = ""
 
     @classmethod
-    def create(cls, agent_id: str, role: str, gains_path, control_period: float, reference_rate: float = 10.0):
-        """Build from the package's nominal model and a gain artifact (refused if stale)."""
+    def create(cls, agent_id: str, role: str, gains_path, control_period: float, reference_rate: float = 10.0,
+               gait_params=None):
+        """Build from the package's nominal model and a gain artifact (refused if stale); a follower
+        walks with `gait_params` (GaitParams; default its defaults)."""
         if role == "leader":
             model = TractorTrailer(load_tractor_trailer())
             es = LeaderErrorSystem(model)
             hitch = model.params.d
         else:
             model = Biped(load_biped())
-            es = FollowerErrorSystem(model, gait=Gait(model))     # stepping gait (design/NOTES.md N22)
+            es = FollowerErrorSystem(model, gait=Gait(model, params=gait_params))   # stepping gait (N22, N29)
             hitch = TractorTrailer(load_tractor_trailer()).params.d
         gains = PDCLaw(gains_path, expected_model_hash=model.model_hash)
         es.A_r, es.B_r = -reference_rate * np.eye(N_R), reference_rate * np.eye(N_R)

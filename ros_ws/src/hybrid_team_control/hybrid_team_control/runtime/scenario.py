@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from ..design.pipeline import load_artifact
+from ..design.gait import GaitParams
+from ..design.pipeline import load_artifact, verify_artifact
 from ..design.reference import FormationPlan
 from ..models.params import load_biped, load_tractor_trailer, parse_yaml
 from ..models.validation import positive_scalar, require_keys
@@ -21,7 +22,8 @@ from ..models.validation import positive_scalar, require_keys
 FORMAT_VERSION = 1
 TOP_KEYS = {"version": True, "name": False, "duration": True, "seed": False, "rates": False,
             "lockstep": False, "gains": True, "plant": False, "disturbance": False, "coupling": False,
-            "initial_error": False, "processes": False, "recording": False, "links": False, "formation": True}
+            "initial_error": False, "processes": False, "recording": False, "links": False, "formation": True,
+            "gait": False}
 DEFAULTS = {
     "name": "scenario", "seed": 0,
     "rates": {"control": 100.0, "integration_step": 0.005, "reference_lookahead": 20},
@@ -87,6 +89,11 @@ class Scenario:
     @property
     def gain_kind(self) -> str:
         return str(self.cfg["gains"]["kind"])
+
+    @property
+    def gait_params(self) -> GaitParams:
+        """The followers' gait (N22, N29): GaitParams defaults overridden by the `gait:` section."""
+        return GaitParams(**self.cfg["gait"])
 
     @property
     def digest(self) -> str:
@@ -270,6 +277,7 @@ def _build(path: Path, text: str, cfg: dict) -> Scenario:
         require_keys(g, ["dir", "kind"], f"{w}: gains")
         if g["kind"] not in ("hinf", "h2"):
             raise ScenarioError(f"{w}: gains.kind: expected 'hinf' or 'h2', got {g['kind']!r}")
+        cfg["gait"] = GaitParams.from_mapping(cfg.get("gait"), where=f"{w}: gait").as_dict()
         # the formation: validated by building it
         plan = FormationPlan.from_config(copy.deepcopy(cfg["formation"]), load_tractor_trailer().d,
                                          where=f"{w}: formation")
@@ -315,6 +323,18 @@ def check_gains(sc: Scenario) -> None:
         if str(art["model_hash"]) != hashes[a.role]:
             raise ScenarioError(f"{sc.path}: gains: {p} was designed for another {a.role} model "
                                 "(stale gains: re-run `hybrid-team design`)")
+        k_x = sc.gait_params.position_gain
+        if a.role == "follower" and k_x != GaitParams().position_gain:
+            # the default is checked by `hybrid-team verify-gains`; another gain here (N29)
+            try:
+                rep = verify_artifact(p, position_gain=k_x)
+            except (KeyError, ValueError) as exc:
+                raise ScenarioError(f"{sc.path}: gait.position_gain {k_x:g}: cannot check {p} with it ({exc})") from None
+            worst = max(rep["position_correction"]["max_eig"]) if "position_correction" in rep else -1.0
+            if worst >= 0:
+                raise ScenarioError(f"{sc.path}: gait.position_gain {k_x:g}: the {sc.gain_kind} follower certificate "
+                                    f"({p}) does not hold with it (largest vertex eigenvalue {worst:+.3g} >= 0); "
+                                    f"choose a smaller gain or 0")
         seen[p] = True
 
 
