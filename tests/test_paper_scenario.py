@@ -77,3 +77,11 @@ def test_report_files_exist_and_images_are_non_empty(demo):
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 5000, p
         assert p.name in md
     assert (out / "hinf.mcap").stat().st_size > 0 and (out / "h2.mcap").stat().st_size > 0
+
+
+def test_a_demo_shorter_than_the_step_load_still_reports(tmp_path):
+    """`./run demo --duration 2`: the scenario's step load (60 s) starts after the run's end; the
+    demo still completes and writes its report (no comparison window instead of an invalid one)."""
+    res = run_demo(tmp_path / "out", "hinf", 2.0, PAPER, log=lambda m: None)
+    assert res["hinf"]["summary"]["completed"]
+    assert (tmp_path / "out" / "report.md").exists() and (tmp_path / "out" / "metrics.json").exists()

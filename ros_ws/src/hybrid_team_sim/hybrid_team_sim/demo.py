@@ -58,7 +58,9 @@ def run_demo(out_dir, controller: str = "both", duration: float | None = None, s
     steps = sc.cfg["disturbance"]["steps"]
     if steps:                                  # the H-inf vs H2 comparison window: the first step load
         t0, t1 = float(steps[0]["start"]), float(steps[0]["end"])
-        extra = ["--step-window", str(t0), str(min(sc.duration, t1 + (t1 - t0)))]
+        end = min(sc.duration, t1 + (t1 - t0))
+        if end > t0:                           # (a load after a shortened run's end: no window)
+            extra = ["--step-window", str(t0), str(end)]
     rc = report_main([*bags, "--out", str(out), "--labels", *kinds, "--gains-dir", sc.cfg["gains"]["dir"],
                       *extra])
     if rc != 0:
