@@ -266,8 +266,11 @@ class FollowerErrorSystem:
 
     def plant_state(self, e) -> np.ndarray:
         e = as_vector("e_j", e, N_EJ)
-        XR = e[:3] + self.transform(e[:9]).T @ e[21:24]
-        return np.concatenate([self.S5_inv @ e[9:21] + self.q_star, XR, e[24:36]])
+        return np.concatenate([self.S5_inv @ e[9:21] + self.q_star, self._body_pose(e), e[24:36]])
+
+    def _body_pose(self, e) -> np.ndarray:
+        """X_R = [x_R, y_R, phi_R] behind e (44): X_r[:3] + T_R^T X~_R."""
+        return e[:3] + self.transform(e[:9]).T @ e[21:24]
 
     def _joint_state(self, e):
         """(q, phi_R, V_h) of the plant state behind e, without the full plant_state: the heading
@@ -278,7 +281,7 @@ class FollowerErrorSystem:
     def desired_hybrid_velocity(self, e, t=None):
         """(V_hd, dV_hd/dt) along the nominal motion (51), at the current state.
 
-        With a gait (self.gait) and the time t: the gait's stepping V_hd(t, q, phi_R, X_r) (N22)."""
+        With a gait (self.gait) and the time t: the gait's stepping V_hd(t, q, X_R, V_h, X_r) (N22, N29)."""
         e = as_vector("e_j", e, N_EJ)
         m = self.model
         q, phi, Vh = self._joint_state(e)
@@ -286,8 +289,7 @@ class FollowerErrorSystem:
         if self.gait is not None and t is not None:
             key = (id(self.gait), float(t), e.tobytes())
             if self._gait_cache is None or self._gait_cache[0] != key:   # one control step: 1 evaluation
-                pose = np.r_[X_r[:2] + self.transform(X_r).T[:2, :2] @ e[21:23], phi]   # X_R of e (44)
-                self._gait_cache = (key, self.gait.desired_hybrid_velocity(t, q, pose, Vh, X_r))
+                self._gait_cache = (key, self.gait.desired_hybrid_velocity(t, q, self._body_pose(e), Vh, X_r))
             return tuple(a.copy() for a in self._gait_cache[1])
         xd_dot, xd_ddot = X_r[3:6], X_r[6:9]
         Gd = m.locomotion_right_inverse(phi, q)

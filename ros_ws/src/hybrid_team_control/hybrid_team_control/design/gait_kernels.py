@@ -13,7 +13,7 @@ from numba import njit
 
 from .. import kernel_cache
 from ..models import biped_kernels
-from ..models.biped_kernels import flow_kinematics, locomotion_map, solve_task, stance_weights, task_kinematics
+from ..models.biped_kernels import flow_kinematics, locomotion_map, solve_task, task_kinematics
 
 kernel_cache.drop_stale(__file__, biped_kernels.__file__)
 
@@ -233,8 +233,7 @@ def desired_hybrid_velocity(t, q, pose, Vh, X_r, C, Vhd, dVhd):
     qdot, vb = np.empty(12), np.empty(3)
     O, A, ank = np.empty((2, 4, 3)), np.empty((2, 4, 3)), np.empty(6)
     flow_kinematics(q, Vh, geom, eps, phi, qdot, vb, O, A, ank)          # vb = dX_R/dt = G V_leg (16)
-    wl, wr, _ = stance_weights(ank, eps)
-    phidot = -(wl * Vh[3] + wr * Vh[7])
+    phidot = vb[2]
     k, swinging = branch(t, gp)
     h = gp[FD]
     kx = gp[K_POS]
