@@ -11,8 +11,13 @@ Each topic mode runs as fast as the lock-step goes (`lockstep.mode: lockstep`) a
 wall-clock slot and the nodes idle between steps), the round trip a deployed loop sees (N28).
 
     .venv/bin/python bench/runtime.py [--duration 10] [--scenario FILE] [--agents-per-process N (scenario: 7)]
-                                      [--simulators single|per_team]
+                                      [--simulators single|per_team] [--backends dds rclpy]
+                                      [--rclpy-executors events single]
                                       [--topics per_agent per_team] [--modes lockstep realtime]
+
+Every run is repeated per transport backend (`--backends`: the native Cyclone DDS nodes and the
+rclpy nodes; for rclpy once per `--rclpy-executors`), one after the other in this one run, and a
+table at the end puts them side by side (design/NOTES.md N30).
 """
 import argparse
 import os
@@ -41,6 +46,10 @@ def main(argv=None) -> int:
                     help="lockstep.mode, each run in turn [lockstep realtime]")
     ap.add_argument("--simulators", choices=("single", "per_team"), default=None,
                     help="override the scenario's processes.simulators")
+    ap.add_argument("--backends", choices=("dds", "rclpy"), nargs="+", default=["dds", "rclpy"],
+                    help="transport backends, each run in turn [dds rclpy]")
+    ap.add_argument("--rclpy-executors", choices=("events", "single"), nargs="+", default=["events"],
+                    help="rclpy executors for the rclpy runs [events]")
     a = ap.parse_args(argv)
     from hybrid_team_control.runtime.scenario import load_scenario
     from hybrid_team_sim.inprocess import run_inprocess
@@ -56,8 +65,14 @@ def main(argv=None) -> int:
     cfg["gains"]["dir"] = str((ROOT / cfg["gains"]["dir"]).resolve())
     tmp = Path(tempfile.mkdtemp(prefix="bench-runtime-"))
     dist = {}
-    runs = [(topics, mode) for topics in a.topics for mode in a.modes]
-    for topics, mode in runs:
+    backends = [(b, e) for b in a.backends for e in (a.rclpy_executors if b == "rclpy" else [None])]
+    runs = [(topics, mode, b) for topics in a.topics for mode in a.modes for b in backends]
+    table = []
+    for topics, mode, (backend, executor) in runs:
+        os.environ["HYBRID_TEAM_BACKEND"] = backend
+        if executor:
+            os.environ["HYBRID_TEAM_RCLPY_EXECUTOR"] = executor
+        label = backend + (f" ({executor} executor)" if executor else "")
         cfg["processes"]["topics"] = topics
         cfg["lockstep"]["mode"] = mode
         scen = tmp / f"scenario_{topics}_{mode}.yaml"
@@ -66,11 +81,12 @@ def main(argv=None) -> int:
         print(f"scenario {sc.name}: {len(sc.agents)} agents, {a.duration:g} s at {1 / sc.control_period:g} Hz, "
               f"{sc.cfg['processes']['agents_per_process']} agent(s) per controller process, simulators "
               f"{sc.cfg['processes']['simulators']}, topics {topics}, mode {mode}; load average {os.getloadavg()[0]:.1f}")
-        bag = tmp / f"run_{topics}_{mode}.mcap"
+        bag = tmp / f"run_{topics}_{mode}_{backend}_{executor}.mcap"
         t0 = time.perf_counter()
         res = launch(scen, record=str(bag), domain_id=random.randint(100, 200), localhost=True, log=lambda m: None)
         wall = time.perf_counter() - t0
-        s = dist[topics, mode] = res["summary"]
+        s = res["summary"]
+        dist[topics, mode, label] = s
         run = load_run(bag)
         comp = {"leader": [], "follower": []}
         cpu = {"leader": [], "follower": []}
@@ -78,7 +94,7 @@ def main(argv=None) -> int:
             comp[ag.role].extend(ag.compute_time_us.tolist())
             cpu[ag.role].extend(ag.compute_cpu_us.tolist())
         pace = "lock-step" if mode == "lockstep" else "paced at 1x real time"
-        print(f"\n== distributed (separate processes, Cyclone DDS, {pace}), processes.topics: {topics} ==")
+        print(f"\n== distributed (separate processes, backend {label}, {pace}), processes.topics: {topics} ==")
         print(f"  real-time factor            {s['real_time_factor']:.2f}  ({s['steps']} steps in {s['wall_s']:.1f} s; "
               f"launch incl. start-up {wall:.1f} s)")
         print(f"  state->command round trip   median {s['round_trip_us']['median']:.0f} us, "
@@ -91,6 +107,8 @@ def main(argv=None) -> int:
                 print(f"  controller step ({role:8s})  median {np.median(v):.0f} us, p99 {np.percentile(v, 99):.0f} us wall; "
                       f"CPU median {np.median(cpu[role]):.0f} us")
         print(f"  misses {sum(s['misses'].values())}, died {res['died'] or 'none'}\n")
+        table.append((label, topics, mode, s["real_time_factor"], np.median(cpu["follower"]) if cpu["follower"] else float("nan"),
+                      s["round_trip_us"]["median"], s["round_trip_us"]["p99"]))
     ip = run_inprocess(sc, sc.n_steps)
     ipc = {"leader": [], "follower": []}
     ipcpu = {"leader": [], "follower": []}
@@ -102,9 +120,18 @@ def main(argv=None) -> int:
     for role, v in ipc.items():
         if v:
             print(f"  controller step ({role:8s})  median {np.median(v):.0f} us wall; CPU median {np.median(ipcpu[role]):.0f} us")
-    for (topics, mode), s in dist.items():
+    for (topics, mode, label), s in dist.items():
         if mode == "lockstep":
-            print(f"\nratio distributed ({topics}) / in-process real-time factor: {s['real_time_factor'] / ip['real_time_factor']:.2f}")
+            print(f"\nratio distributed ({label}, {topics}) / in-process real-time factor: "
+                  f"{s['real_time_factor'] / ip['real_time_factor']:.2f}")
+    print("\n== side by side (this run) ==")
+    print(f"  {'backend':24s} {'topics':10s} {'mode':9s} {'RTF':>6s} {'follower CPU us':>16s} {'round trip median/p99 us':>26s}")
+    for label, topics, mode, rtf, fcpu, rtm, rtp in table:
+        print(f"  {label:24s} {topics:10s} {mode:9s} {rtf:6.2f} {fcpu:16.0f} {rtm:12.0f} / {rtp:<10.0f}")
+    base = {(t, m): r for lb, t, m, r, *_ in table if lb == "dds"}
+    for label, topics, mode, rtf, *_ in table:
+        if label != "dds" and (topics, mode) in base:
+            print(f"  RTF ratio {label} / dds ({topics}, {mode}): {rtf / base[topics, mode]:.2f}")
     print("targets: follower step <= 50 us median (CPU time of the step; wall time adds preemption); round trip <= 1000 us p99; distributed RTF >= 1")
     return 0
 

@@ -19,13 +19,39 @@ def fresh_domain_id() -> int:
     return did
 
 
-@pytest.fixture
-def domain(monkeypatch):
-    """A fresh DDS domain id (`fresh_domain_id`), set (with localhost-only discovery and the native
-    DDS backend) for this process and the node processes it starts."""
+# the transport backends every multi-process test runs on (issue 13): the native Cyclone DDS nodes
+# and the rclpy nodes (rmw_fastrtps_cpp from the ROS 2 wheels)
+BACKENDS = ("dds", "rclpy")
+
+
+def _set_domain(monkeypatch, backend: str) -> int:
     did = fresh_domain_id()
     monkeypatch.setenv("ROS_DOMAIN_ID", str(did))
-    monkeypatch.setenv("ROS_LOCALHOST_ONLY", "1")
-    monkeypatch.delenv("ROS_AUTOMATIC_DISCOVERY_RANGE", raising=False)
-    monkeypatch.setenv(node_mod.ENV_BACKEND, "dds")
+    monkeypatch.delenv("ROS_LOCALHOST_ONLY", raising=False)
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.setenv(node_mod.ENV_BACKEND, backend)
     return did
+
+
+@pytest.fixture
+def domain(monkeypatch):
+    """A fresh DDS domain id (`fresh_domain_id`), set (with localhost discovery and the native DDS
+    backend) for this process and the node processes it starts: for what only the native backend
+    has (raw cyclonedds participants, its codec on the wire)."""
+    return _set_domain(monkeypatch, "dds")
+
+
+@pytest.fixture(params=BACKENDS)
+def backend(request, monkeypatch):
+    """Each backend in turn, with a fresh domain (as `domain`) for this process and its children."""
+    _set_domain(monkeypatch, request.param)
+    return request.param
+
+
+@pytest.fixture(scope="module", params=BACKENDS)
+def module_backend(request):
+    """`backend` for module-scoped fixtures (a launched run shared by several tests): each
+    backend in turn, set in os.environ for the run's node processes."""
+    with pytest.MonkeyPatch.context() as mp:
+        _set_domain(mp, request.param)
+        yield request.param

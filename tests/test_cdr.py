@@ -489,3 +489,26 @@ def test_undecodable_sample_is_dropped_and_counted(domain, capfd):
         assert node.wait_for(lambda: len(got) == 2, 5) and got[1].step == 3
     finally:
         node.destroy()
+
+
+# ----------------------------------------------------------------------------------------------
+# Against rosidl's own C type support (the rclpy backend puts our codec's bytes on the wire)
+
+ROSIDL_TYPES = OUR_TYPES + COMMON[:3]          # those with a rosidl package in this environment
+
+
+@pytest.mark.parametrize("t", ROSIDL_TYPES)
+def test_codec_bytes_are_rosidl_bytes_both_ways(t):
+    """rclpy.serialization (rosidl_typesupport_c + Fast CDR, what rmw_fastrtps_cpp puts on the
+    wire) reads our bytes into the same message, and our decoder reads its bytes (the bytes
+    themselves are not compared: Fast CDR leaves alignment padding uninitialized and its buffer
+    may end in unused bytes)."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    rosidl_cls = idl.rosidl_message_type(t)
+    c, rng = cdr.codec(t), random.Random(hash(t) & 0xFFFF)
+    for _ in range(20):
+        d = random_dict(t, rng)
+        ours = c.encode(idl.from_dict(t, d, cdr.message_class))
+        theirs = serialize_message(idl.from_dict(t, d, idl.rosidl_message_type))
+        assert same(idl.to_dict(deserialize_message(ours, rosidl_cls)), d), t
+        assert same(idl.to_dict(c.decode(theirs)), d), t

@@ -1,5 +1,6 @@
-"""The distributed closed loop (issue 4): the reduced scenario launched as separate OS processes
-over Cyclone DDS, recorded, and read back with `rosbags` (not our reader).
+"""The distributed closed loop (issue 4): the reduced scenario launched as separate OS processes,
+on each transport backend (native Cyclone DDS, rclpy) and on a mixed set, recorded, and read back
+with `rosbags` (not our reader).
 
 Thresholds (measured on this 2-core machine, with margin): see each assertion.
 """
@@ -13,7 +14,7 @@ import yaml
 from rosbags.highlevel import AnyReader
 
 from hybrid_team_sim.launcher import launch
-from conftest import fresh_domain_id
+from conftest import BACKENDS, fresh_domain_id
 
 SMALL = Path("tests/data/scenario_small.yaml")
 pytestmark = pytest.mark.slow
@@ -39,10 +40,12 @@ def _scenario(tmp_path, **top) -> Path:
 
 
 @pytest.fixture(scope="module")
-def small_run(tmp_path_factory):
+def small_run(tmp_path_factory, module_backend):
     d = tmp_path_factory.mktemp("run")
     bag = d / "small.mcap"
-    res = launch(_scenario(d), record=str(bag), domain_id=fresh_domain_id(), localhost=True, log=lambda m: None)
+    res = launch(_scenario(d), record=str(bag), domain_id=fresh_domain_id(), localhost=True, log=lambda m: None,
+                 backend=module_backend)
+    assert res["backend"] == module_backend
     return res, bag, _read(bag)
 
 
@@ -78,29 +81,53 @@ def test_formation_errors_fall_below_thresholds(small_run):
         assert all(m.dropped_inputs == 0 for m in diag)
 
 
-def test_same_seed_gives_identical_recorded_states(tmp_path):
-    sc = _scenario(tmp_path, duration=2.0)
-    runs = []
-    for k in range(2):
-        bag = tmp_path / f"det{k}.mcap"
-        res = launch(sc, record=str(bag), domain_id=fresh_domain_id(), localhost=True, log=lambda m: None)
-        assert res["summary"]["completed"]
-        runs.append({t: [(m.step, list(m.state)) for m in v] for t, v in _read(bag).items() if t.endswith("/state")})
-    assert runs[0].keys() == runs[1].keys() and len(runs[0]) == 6
-    for topic in runs[0]:
-        assert runs[0][topic] == runs[1][topic], topic        # bit-identical
+MIXED = {"plant_simulator": "dds", "recorder": "dds", "leader_reference": "rclpy", "agent_controller": "rclpy"}
 
 
-def test_malformed_inputs_are_dropped_counted_and_the_node_keeps_running(tmp_path, monkeypatch):
+@pytest.fixture(scope="module")
+def seeded_runs(tmp_path_factory):
+    """The same 2 s scenario and seed: twice on each backend, once on a mixed set (simulator and
+    recorder native, reference and controllers on rclpy): recorded states per run."""
+    d = tmp_path_factory.mktemp("seeded")
+    sc = _scenario(d, duration=2.0)
+    runs = {}
+    for label, backend, mixed in [*((f"{b}{k}", b, None) for b in BACKENDS for k in (0, 1)), ("mixed", None, MIXED)]:
+        bag = d / f"{label}.mcap"
+        res = launch(sc, record=str(bag), domain_id=fresh_domain_id(), localhost=True, log=lambda m: None,
+                     backend=backend or "dds", node_backends=mixed)
+        assert res["summary"]["completed"] and not res["died"], label
+        assert sum(res["summary"]["misses"].values()) == 0, label
+        runs[label] = {t: [(m.step, list(m.state)) for m in v] for t, v in _read(bag).items() if t.endswith("/state")}
+    return runs
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_same_seed_gives_identical_recorded_states(seeded_runs, backend):
+    a, b = seeded_runs[f"{backend}0"], seeded_runs[f"{backend}1"]
+    assert a.keys() == b.keys() and len(a) == 6
+    for topic in a:
+        assert len(a[topic]) == 201 and a[topic] == b[topic], topic     # bit-identical
+
+
+@pytest.mark.parametrize("other", ["rclpy0", "mixed"])
+def test_other_backends_give_the_native_runs_trajectories_bit_for_bit(seeded_runs, other):
+    """rclpy nodes, and a set mixing both backends, integrate exactly the native run."""
+    a, b = seeded_runs["dds0"], seeded_runs[other]
+    assert a.keys() == b.keys() and len(a) == 6
+    for topic in a:
+        assert a[topic] == b[topic], (other, topic)
+
+
+def test_malformed_inputs_are_dropped_counted_and_the_node_keeps_running(tmp_path, backend):
     from hybrid_team_control.runtime.messages import T_STATE, Factory
-    from hybrid_team_control.transport.node import create_node
+    from hybrid_team_control.transport.node import create_node, shutdown
 
-    monkeypatch.setenv("ROS_LOCALHOST_ONLY", "1")              # discover like the launched nodes
     dom = fresh_domain_id()
     bag = tmp_path / "bad.mcap"
     result = {}
     th = threading.Thread(target=lambda: result.update(launch(
-        _scenario(tmp_path, duration=5.0), record=str(bag), domain_id=dom, localhost=True, log=lambda m: None)))
+        _scenario(tmp_path, duration=5.0), record=str(bag), domain_id=dom, localhost=True, log=lambda m: None,
+        backend=backend)))
     th.start()
     node = create_node("injector", domain_id=dom)
     f = Factory(node)
@@ -113,6 +140,7 @@ def test_malformed_inputs_are_dropped_counted_and_the_node_keeps_running(tmp_pat
         pub.publish(f.State(header=f.header(1.0), agent_id=aid, team=1, index=1, role=1, step=10 ** 6, state=bad))
     th.join(120)
     node.destroy()
+    shutdown()
     assert result["summary"]["completed"] and result["died"] == []
     diag = _read(bag)[f"/{aid}/diagnostics"]
     assert diag[-1].dropped_inputs >= 2                         # both counted

@@ -16,10 +16,17 @@ from rosbags.highlevel import AnyReader
 from hybrid_team_control.runtime.scenario import load_scenario
 from hybrid_team_sim.launcher import Launch, node_environment
 from hybrid_team_sim.recording.bag import load_run
-from conftest import fresh_domain_id
+from conftest import BACKENDS, fresh_domain_id
 
 SMALL = Path("tests/data/scenario_small.yaml")
 pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(autouse=True, params=BACKENDS)
+def each_backend(request, monkeypatch):
+    """Every fault test on each transport backend (the launched nodes inherit it)."""
+    monkeypatch.setenv("HYBRID_TEAM_BACKEND", request.param)
+    return request.param
 
 
 def _scenario(tmp_path, name="s", **top):

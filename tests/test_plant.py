@@ -154,8 +154,8 @@ def test_compiled_integration_is_the_rk4_loop_over_the_flow(tmp_path):
     assert not sim.failed
 
 
-def test_the_simulator_node_publishes_a_frozen_agent_as_status_frozen(tmp_path, domain):
-    """SimulatorHost over real DDS in this process: the AgentState of an agent the plant froze
+def test_the_simulator_node_publishes_a_frozen_agent_as_status_frozen(tmp_path, backend):
+    """SimulatorHost over real DDS in this process (each backend): the AgentState of an agent the plant froze
     carries STATUS_FROZEN (what the recording and the report read), the others STATUS_INTEGRATED;
     the same with per-team arrays."""
     from hybrid_team_control.transport import qos
@@ -185,7 +185,7 @@ def test_the_simulator_node_publishes_a_frozen_agent_as_status_frozen(tmp_path, 
             node.destroy()
 
 
-def test_ground_truth_is_built_only_for_subscribed_topics(tmp_path, domain, monkeypatch):
+def test_ground_truth_is_built_only_for_subscribed_topics(tmp_path, backend, monkeypatch):
     """The injected terms of an agent nobody subscribes to are not built (N27 (d)); once a
     subscriber is matched they are, for that agent only; the exogenous terms are drawn either way."""
     from hybrid_team_control.runtime.agent_topics import Outbox

@@ -395,6 +395,9 @@ class _Node:
     def destroy(self):
         pass
 
+    def ok(self):
+        return True
+
 
 def test_recorder_node_records_the_team_arrays_of_a_per_team_scenario(tmp_path, capsys):
     from hybrid_team_sim.recording.mcap_writer import serialize_cdr

@@ -24,7 +24,7 @@ from hybrid_team_control.transport import idl, msg_defs  # noqa: E402
 from hybrid_team_control.transport.node import discovery_config  # noqa: E402
 from hybrid_team_sim.recording.bag import bag_info, iter_messages, load_run  # noqa: E402
 from hybrid_team_sim.recording.mcap_writer import BagWriter  # noqa: E402
-from conftest import fresh_domain_id  # noqa: E402
+from conftest import BACKENDS, fresh_domain_id  # noqa: E402
 
 T0 = 1_700_000_000_000_000_000
 TOL_S = 0.020
@@ -68,10 +68,12 @@ def _write_recording(path):
     w.close()
 
 
-@pytest.fixture()
-def dds_env(monkeypatch):
+@pytest.fixture(params=BACKENDS)
+def dds_env(monkeypatch, request):
+    """The replay and recorder processes on each backend in turn; the test's own reader is a raw
+    Cyclone participant either way (an independent observer of what went on the wire)."""
     env = {"ROS_LOCALHOST_ONLY": "1", "ROS_DOMAIN_ID": str(fresh_domain_id()),
-           "CYCLONEDDS_URI": LO_ONLY, "HYBRID_TEAM_BACKEND": "dds"}
+           "CYCLONEDDS_URI": LO_ONLY, "HYBRID_TEAM_BACKEND": request.param}
     for k, v in env.items():
         monkeypatch.setenv(k, v)
     monkeypatch.delenv("ROS_AUTOMATIC_DISCOVERY_RANGE", raising=False)

@@ -46,13 +46,13 @@ def _per_agent_view(path: Path) -> dict:
 
 
 @pytest.fixture(scope="module")
-def both_runs(tmp_path_factory):
+def both_runs(tmp_path_factory, module_backend):
     d = tmp_path_factory.mktemp("team_topics")
     out = {}
     for topics in ("per_agent", "per_team"):
         bag = d / f"{topics}.mcap"
         res = launch(_scenario(d, topics, topics), record=str(bag), domain_id=fresh_domain_id(),
-                     localhost=True, log=lambda m: None)
+                     localhost=True, log=lambda m: None, backend=module_backend)
         out[topics] = (res, bag, _per_agent_view(bag))
     return out
 
@@ -107,7 +107,7 @@ def test_per_team_simulators_with_per_team_topics_agree_with_one_simulator(both_
     topics while the teams' messages are batched."""
     bag = tmp_path / "split.mcap"
     res = launch(_scenario(tmp_path, "split", "per_team", simulators="per_team"), record=str(bag),
-                 domain_id=fresh_domain_id(), localhost=True, log=lambda m: None)
+                 domain_id=fresh_domain_id(), localhost=True, log=lambda m: None, backend=both_runs["per_agent"][0]["backend"])
     s = res["summary"]
     assert s["completed"] and res["died"] == [] and len(s["per_simulator"]) == 2
     assert sum(s["misses"].values()) == 0 and s["external_state_misses"] == 0
@@ -129,9 +129,9 @@ def test_node_set_groups_teams_per_simulator_and_counts_state_readers(tmp_path):
     # agents (t1L t1F1) (t1F2 t2L) (t2F1 t2F2): team 1 in 2 controller processes, team 2 in 2
     assert state_readers(sc, record=False) == "1=2,2=2" and state_readers(sc, record=True) == "1=3,2=3"
     names = [n.name for n in node_set(sc, "s.yaml", record="r.mcap")]
-    assert names[0] == "plant_simulator_teams1-2" and "recorder" in names
+    assert names[0] == "plant_simulator_teams1_2" and "recorder" in names
     rec = next(n for n in node_set(sc, "s.yaml", record="r.mcap") if n.name == "recorder")
-    assert "--teams" in rec.arguments and "--agents" not in rec.arguments
+    assert rec.parameters["teams"] == "1,2" and "agents" not in rec.parameters
     one = load_scenario(_scenario(tmp_path, "h", "per_agent", simulators="per_team"))
     assert simulator_groups(one) == [[1], [2]] and state_readers(one, record=True) == "2"
     from hybrid_team_sim.nodes.plant_simulator import _readers      # what the simulator parses
@@ -140,17 +140,16 @@ def test_node_set_groups_teams_per_simulator_and_counts_state_readers(tmp_path):
         _readers("1=x")
 
 
-def test_a_malformed_array_element_is_dropped_and_counted_the_others_are_used(tmp_path, monkeypatch):
+def test_a_malformed_array_element_is_dropped_and_counted_the_others_are_used(tmp_path, backend):
     from hybrid_team_control.runtime.messages import Factory
-    from hybrid_team_control.transport.node import create_node
+    from hybrid_team_control.transport.node import create_node, shutdown
 
-    monkeypatch.setenv("ROS_LOCALHOST_ONLY", "1")
     dom = fresh_domain_id()
     bag = tmp_path / "bad.mcap"
     result = {}
     sc = _scenario(tmp_path, "bad", "per_team", duration=4.0, agents_per_process=3)
     th = threading.Thread(target=lambda: result.update(launch(sc, record=str(bag), domain_id=dom, localhost=True,
-                                                              log=lambda m: None)))
+                                                              log=lambda m: None, backend=backend)))
     th.start()
     node = create_node("injector", domain_id=dom)
     f = Factory(node)
@@ -166,6 +165,7 @@ def test_a_malformed_array_element_is_dropped_and_counted_the_others_are_used(tm
     pub.publish(Array(header=f.header(1.0), states=bad))
     th.join(120)
     node.destroy()
+    shutdown()
     assert result["summary"]["completed"] and result["died"] == []
     assert sum(result["summary"]["misses"].values()) == 0
     view = _per_agent_view(bag)

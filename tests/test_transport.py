@@ -168,7 +168,7 @@ def _stop(p: subprocess.Popen):
 # --------------------------------------------------------------------------------------------
 # (b) two processes; late joiner on a latched topic
 
-def test_two_processes_exchange_agent_state(domain):
+def test_two_processes_exchange_agent_state(backend):
     sub = _child("sub", TOPIC, "5")
     pub = _child("pub", TOPIC)
     try:
@@ -186,7 +186,7 @@ def test_two_processes_exchange_agent_state(domain):
         _stop(pub)
 
 
-def test_late_joiner_receives_latched_reference(domain):
+def test_late_joiner_receives_latched_reference(backend):
     pub = _child("latched_pub")
     try:
         assert pub.stdout.readline().strip() == "published", _stop(pub)[1]
@@ -366,7 +366,7 @@ def test_rclpy_not_imported_by_the_dds_path():
 # --------------------------------------------------------------------------------------------
 # (e) domain isolation; in-process behaviour of the DDS node
 
-def test_domain_isolation(domain):
+def test_domain_isolation(backend):
     pub = _child("pub", TOPIC)
     try:
         same = create_node("same", args=[])
@@ -397,16 +397,25 @@ def test_a_domain_held_by_a_raw_participant_is_a_clear_error(domain):
     node.destroy()
 
 
-def test_composition_timers_names_and_parameters(domain):
-    a = create_node("ctrl", namespace="team1", args=["prog", "--ros-args", "-p", "gain:=2.5",
-                                                     "-p", "ids:=[1, 2]", "-r", "other:__ns:=/x"],
-                    parameters={"gain": 1.0, "agent_id": "team1/follower1"})
+def test_composition_timers_names_and_parameters(backend):
+    a = create_node("ctrl", namespace="team1", args=["prog", "--ros-args", "-p", "gain:=2.5", "-p", "n:=3",
+                                                     "-p", "flag:=true", "-p", "undeclared:=1",
+                                                     "-r", "other:__ns:=/x"],
+                    parameters={"gain": 1.0, "agent_id": "team1/follower1", "n": 0, "flag": False})
     b = create_node("sim", args=[])
     try:
-        assert a._domain is b._domain                       # one participant per process
+        assert a.backend == b.backend == backend
+        if backend == "dds":
+            assert a._domain is b._domain                   # one participant per process
+        else:
+            import rclpy.node
+            assert isinstance(a, rclpy.node.Node)           # a real rclpy node
+            assert a.get_parameter("gain").value == 2.5     # rclpy's own parameter API agrees
         assert (a.name, a.namespace, a.fully_qualified_name) == ("ctrl", "/team1", "/team1/ctrl")
-        assert a.get_parameter("gain") == 2.5 and a.get_parameter("ids") == [1, 2]
-        assert a.get_parameter("agent_id") == "team1/follower1" and a.get_parameter("nope", 7) == 7
+        assert a.param("gain") == 2.5 and a.param("n") == 3 and a.param("flag") is True
+        assert a.param("agent_id") == "team1/follower1"
+        with pytest.raises(KeyError, match="'undeclared' was not declared"):
+            a.param("undeclared")                           # an override does not declare
         assert a.resolve_topic("state") == "/team1/state"
         assert a.resolve_topic("~/diag") == "/team1/ctrl/diag"
         assert a.resolve_topic("/clock") == "/clock"
@@ -432,7 +441,26 @@ def test_composition_timers_names_and_parameters(domain):
     finally:
         a.destroy()
         b.destroy()
-    assert domain not in node_mod._Domain._all
+        node_mod.shutdown()
+    if backend == "dds":
+        assert node_mod._Domain._all.get(node_mod.domain_id_from_env()) is None
+
+
+@pytest.mark.parametrize("override, error", [("n:=2.5", "is a float, but the parameter is a int"),
+                                              ("name:=3", "is a int, but the parameter is a str"),
+                                              ("flag:=1", "is a int, but the parameter is a bool")])
+def test_a_wrong_typed_parameter_override_is_refused(backend, override, error):
+    """As rclpy refuses it (InvalidParameterTypeException), with the parameter named."""
+    with pytest.raises(ValueError, match=f"parameter '{override.split(':')[0]}'"):
+        create_node("typed", args=["prog", "--ros-args", "-p", override],
+                    parameters={"n": 1, "name": "x", "flag": False})
+    node_mod.shutdown()
+    if backend == "dds":     # our message; rclpy's own follows ours there
+        with pytest.raises(ValueError, match=error):
+            create_node("typed", args=["prog", "--ros-args", "-p", override],
+                        parameters={"n": 1, "name": "x", "flag": False})
+
+
 
 
 def test_discovery_config_follows_rmw_cyclonedds():

@@ -1,6 +1,6 @@
 """ROS 2 launch file: the paper's scenario (Section VI), recorded — the Docker image's default.
 
-    ros2 launch hybrid_team_control paper_scenario.launch.py [record:=out/paper.mcap] [gain_kind:=h2]
+    ros2 launch hybrid_team_control paper_scenario.launch.py [record:=paper.mcap] [gain_kind:=h2] [backend:=dds]
 """
 import os
 
@@ -15,8 +15,10 @@ def generate_launch_description():
     return LaunchDescription([
         DeclareLaunchArgument("record", default_value="paper.mcap"),
         DeclareLaunchArgument("gain_kind", default_value="hinf"),
+        DeclareLaunchArgument("backend", default_value="rclpy"),
         IncludeLaunchDescription(
             PythonLaunchDescriptionSource(os.path.join(here, "scenario.launch.py")),
             launch_arguments={"record": LaunchConfiguration("record"),
-                              "gain_kind": LaunchConfiguration("gain_kind")}.items()),
+                              "gain_kind": LaunchConfiguration("gain_kind"),
+                              "backend": LaunchConfiguration("backend")}.items()),
     ])

@@ -1,19 +1,25 @@
-"""ROS 2 launch file: the node set of a scenario YAML (the same set `hybrid-team launch` starts).
+"""ROS 2 launch file: the node set of a scenario YAML (the same set `hybrid-team launch` starts,
+from the same `runtime.node_set`, with the same parameters).
 
     ros2 launch hybrid_team_control scenario.launch.py scenario:=/path/to/scenario.yaml \
-        [record:=out/run.mcap] [gain_kind:=h2]
+        [record:=out/run.mcap] [gain_kind:=h2] [backend:=rclpy|dds]
 
-Under ROS 2 the simulator starts once its own endpoints are matched (no stdin handshake).
+Start: there is no start signal under ros2 launch; the plant simulator steps only once every
+endpoint it needs is matched (controllers, recorder), and a controller creates its endpoints only
+after its compiled kernels are warm, so matched means ready. End: when every plant simulator has
+exited (the run is over) the launch shuts down (SIGINT to every node: the recorder closes its
+MCAP); any other node exiting (a refused gain file, a crash) shuts it down too, with the reason.
+
+Light on purpose: this file and what it imports (runtime.node_set, runtime.scenario without the
+gain check; no numba, LMI, rclpy or DDS). The gain files are checked by each node at its start.
 """
 import os
 
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.actions import DeclareLaunchArgument, OpaqueFunction, RegisterEventHandler, Shutdown
+from launch.event_handlers import OnProcessExit
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
-
-from hybrid_team_control.runtime.node_set import node_set
-from hybrid_team_control.runtime.scenario import load_scenario
 
 
 def default_scenario() -> str:
@@ -24,14 +30,40 @@ def default_scenario() -> str:
         return os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "scenarios", "paper.yaml")
 
 
+def node_actions(path: str, record, gain_kind, backend: str) -> list:
+    """The launch actions of a scenario's node set: one Node per process of runtime.node_set, and
+    the handlers that end the launch (all simulators exited, or any other node exited)."""
+    from hybrid_team_control.runtime.node_set import node_set
+    from hybrid_team_control.runtime.scenario import load_scenario
+    sc = load_scenario(path, check_gain_files=False)      # a malformed scenario is refused here
+    specs = node_set(sc, path, record or None, gain_kind or None, wait_for_start=False)
+    env = {"HYBRID_TEAM_BACKEND": backend} if backend else {}
+    nodes = [Node(package=s.package, executable=s.executable, name=s.name, namespace=s.namespace,
+                  parameters=[dict(s.parameters)], arguments=list(s.arguments), output="screen",
+                  additional_env=env)
+             for s in specs]
+    sims = [n for n, s in zip(nodes, specs) if s.executable == "plant_simulator"]
+    left = {id(n) for n in sims}
+
+    def simulator_exited(event, context, node):
+        left.discard(id(node))
+        if not left:
+            return [Shutdown(reason="the simulation is over (every plant simulator exited)")]
+        return None
+
+    handlers = [RegisterEventHandler(OnProcessExit(
+        target_action=n, on_exit=lambda event, context, n=n: simulator_exited(event, context, n)))
+        for n in sims]
+    handlers += [RegisterEventHandler(OnProcessExit(
+        target_action=n, on_exit=[Shutdown(reason=f"node {s.name} exited before the simulation ended")]))
+        for n, s in zip(nodes, specs) if s.executable != "plant_simulator"]
+    return nodes + handlers
+
+
 def _nodes(context):
-    path = LaunchConfiguration("scenario").perform(context)
-    record = LaunchConfiguration("record").perform(context) or None
-    kind = LaunchConfiguration("gain_kind").perform(context) or None
-    sc = load_scenario(path)                    # refused here, before any node starts
-    return [Node(package=s.package, executable=s.executable, name=s.name, namespace=s.namespace,
-                 arguments=list(s.arguments), output="screen")
-            for s in node_set(sc, path, record, kind, wait_for_start=False)]
+    def arg(name):
+        return LaunchConfiguration(name).perform(context)
+    return node_actions(arg("scenario"), arg("record"), arg("gain_kind"), arg("backend"))
 
 
 def generate_launch_description():
@@ -39,5 +71,7 @@ def generate_launch_description():
         DeclareLaunchArgument("scenario", default_value=default_scenario(), description="scenario YAML"),
         DeclareLaunchArgument("record", default_value="", description="MCAP file to record to (empty: none)"),
         DeclareLaunchArgument("gain_kind", default_value="", description="hinf or h2 (empty: the scenario's)"),
+        DeclareLaunchArgument("backend", default_value="rclpy",
+                              description="transport of the nodes: rclpy (ROS 2) or dds (native Cyclone DDS)"),
         OpaqueFunction(function=_nodes),
     ])

@@ -28,7 +28,7 @@ def default_scenario() -> Path:
 
 
 def run_demo(out_dir, controller: str = "both", duration: float | None = None, scenario=None,
-             domain_id: int | None = None, log=print) -> dict:
+             domain_id: int | None = None, log=print, backend: str | None = None) -> dict:
     from .launcher import launch
     from .report.report import main as report_main
 
@@ -46,9 +46,10 @@ def run_demo(out_dir, controller: str = "both", duration: float | None = None, s
             f"{duration if duration else 'from the scenario'} s) ...")
         t0 = time.perf_counter()
         res = launch(scen, record=str(bag), gain_kind=kind, duration=duration, out_dir=out,
-                     domain_id=domain_id, log=log)
+                     domain_id=domain_id, log=log, backend=backend)
         s = res["summary"] or {}
-        results[kind] = {"bag": str(bag), "wall_s": time.perf_counter() - t0, "summary": s, "died": res["died"]}
+        results[kind] = {"bag": str(bag), "wall_s": time.perf_counter() - t0, "summary": s, "died": res["died"],
+                         "backend": res.get("backend")}
         if not s.get("completed"):
             raise RuntimeError(f"{kind} run did not complete: {res['died'] or 'simulator stopped'}")
         bags.append(str(bag))
@@ -79,6 +80,8 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default=None, help="scenario YAML (default: the shipped paper scenario)")
     ap.add_argument("--out", default="out/demo", help="output directory [out/demo]")
     ap.add_argument("--domain-id", type=int, default=None)
+    ap.add_argument("--backend", choices=("rclpy", "dds"), default=None,
+                    help="transport of every node (default: rclpy where it imports, else dds)")
     a = ap.parse_args(argv)
-    run_demo(a.out, a.controller, a.duration, a.scenario, a.domain_id)
+    run_demo(a.out, a.controller, a.duration, a.scenario, a.domain_id, backend=a.backend)
     return 0

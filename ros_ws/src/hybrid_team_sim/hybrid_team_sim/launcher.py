@@ -31,6 +31,7 @@ PY = sys.executable
 class Proc:
     name: str
     argv: list
+    executable: str = ""
     popen: subprocess.Popen | None = None
     ready: threading.Event = field(default_factory=threading.Event)
     lines: list = field(default_factory=list)
@@ -39,17 +40,38 @@ class Proc:
 
 
 def node_commands(sc: Scenario, scenario_file: str, record: str | None, gain_kind: str | None = None) -> list:
-    """(name, argv) of every process of the node set (runtime.node_set: the launch file's set too)."""
-    return [(n.name, [PY, "-m", n.module, *n.arguments]) for n in node_set(sc, scenario_file, record, gain_kind)]
+    """(name, argv, executable) of every process of the node set (runtime.node_set: the launch
+    file's set too; the same parameters, as `--ros-args -p`)."""
+    return [(n.name, [PY, "-m", n.module, *n.arguments, *n.ros_arguments()], n.executable)
+            for n in node_set(sc, scenario_file, record, gain_kind)]
 
 
-def node_environment(localhost: bool | None = None, domain_id: int | None = None) -> dict:
+DISCOVERY_VARIABLES = ("ROS_LOCALHOST_ONLY", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS", "CYCLONEDDS_URI")
+
+
+def node_environment(localhost: bool | None = None, domain_id: int | None = None,
+                     backend: str | None = None) -> dict:
+    """The node processes' environment. Discovery: `localhost` True -> ROS_AUTOMATIC_DISCOVERY_RANGE
+    =LOCALHOST, False -> SUBNET; None -> what the user's ROS_* / CYCLONEDDS_URI variables say, and
+    LOCALHOST when they say nothing (a simulation on one host; both backends honour it the way
+    their rmw does, N31). `backend`: rclpy or dds for every node ($HYBRID_TEAM_BACKEND, else auto)."""
     env = dict(os.environ)
     if domain_id is not None:
         env["ROS_DOMAIN_ID"] = str(domain_id)
-    if localhost or (localhost is None and "ROS_LOCALHOST_ONLY" not in env
-                     and "ROS_AUTOMATIC_DISCOVERY_RANGE" not in env and "CYCLONEDDS_URI" not in env):
-        env["ROS_LOCALHOST_ONLY"] = "1"
+    if localhost is not None:
+        env.pop("ROS_LOCALHOST_ONLY", None)          # deprecated in Jazzy; the range replaces it
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST" if localhost else "SUBNET"
+    elif not any(v in env for v in DISCOVERY_VARIABLES):
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    if env.get("ROS_LOCALHOST_ONLY", "").strip() != "1" and \
+            env.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "").strip().upper() == "OFF":
+        raise ScenarioError("ROS_AUTOMATIC_DISCOVERY_RANGE=OFF: the node set's processes could not discover "
+                            "each other (OFF keeps discovery inside one process); use LOCALHOST or SUBNET")
+    if backend is not None:
+        from hybrid_team_control.transport.node import BACKENDS, ENV_BACKEND
+        if backend not in BACKENDS:
+            raise ScenarioError(f"backend {backend!r}: expected one of {', '.join(BACKENDS)}")
+        env[ENV_BACKEND] = backend
     env.setdefault("OMP_NUM_THREADS", "1")
     env.setdefault("OPENBLAS_NUM_THREADS", "1")
     env["PYTHONUNBUFFERED"] = "1"
@@ -58,10 +80,13 @@ def node_environment(localhost: bool | None = None, domain_id: int | None = None
 
 class Launch:
     def __init__(self, sc: Scenario, scenario_file: str, record: str | None = None, gain_kind: str | None = None,
-                 env: dict | None = None, log=print, echo_prefixes=("plant_simulator",)):
+                 env: dict | None = None, log=print, echo_prefixes=("plant_simulator",), node_backends=None):
+        """`node_backends`: executable -> backend for a mixed node set (e.g. {"plant_simulator":
+        "dds"}); the others use env's $HYBRID_TEAM_BACKEND."""
         self.sc, self.file, self.record = sc, scenario_file, record
-        self.procs = [Proc(n, a) for n, a in node_commands(sc, scenario_file, record, gain_kind)]
+        self.procs = [Proc(n, a, x) for n, a, x in node_commands(sc, scenario_file, record, gain_kind)]
         self.env = env or node_environment()
+        self.node_backends = dict(node_backends or {})
         self.log = log
         self.echo_prefixes = echo_prefixes
         self.summaries = {}            # simulator process -> its SUMMARY
@@ -103,8 +128,11 @@ class Launch:
         stream.close()
 
     def _start(self, p: Proc):
+        env = self.env
+        if p.executable in self.node_backends:
+            env = dict(env, HYBRID_TEAM_BACKEND=self.node_backends[p.executable])
         p.popen = subprocess.Popen(p.argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                   text=True, env=self.env, start_new_session=True)
+                                   text=True, env=env, start_new_session=True)
         for stream, err in ((p.popen.stdout, False), (p.popen.stderr, True)):
             threading.Thread(target=self._reader, args=(p, stream, err), daemon=True).start()
 
@@ -178,7 +206,7 @@ class Launch:
 
 
 def launch(scenario_file, record=None, gain_kind=None, duration=None, out_dir=None, domain_id=None,
-           localhost=None, log=print) -> dict:
+           localhost=None, log=print, backend=None, node_backends=None) -> dict:
     """Validate, write the effective scenario, run the node set; returns the launch result."""
     sc = load_scenario(scenario_file)
     if gain_kind or duration:
@@ -205,7 +233,19 @@ def launch(scenario_file, record=None, gain_kind=None, duration=None, out_dir=No
     plant_kernels.warm_up()
     if time.monotonic() - t0 > 2.0:
         log(f"launch: compiled the run-time kernels in {time.monotonic() - t0:.1f} s (cached from now on)")
-    res = Launch(sc, str(eff), record, env=node_environment(localhost, domain_id), log=log).run()
+    env = node_environment(localhost, domain_id, backend)
+    from hybrid_team_control.transport.node import select_backend
+    chosen = env.get("HYBRID_TEAM_BACKEND") or "auto"
+    if chosen == "auto":
+        chosen = select_backend("auto")
+    elif chosen == "rclpy":
+        select_backend("rclpy")                 # refused here, with the reason, if rclpy is missing
+    log(f"launch: backend {chosen}, discovery "
+        + ("ROS_LOCALHOST_ONLY=1" if env.get("ROS_LOCALHOST_ONLY") == "1"
+           else f"{env.get('ROS_AUTOMATIC_DISCOVERY_RANGE', 'SUBNET')}")
+        + f", ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0')}")
+    res = Launch(sc, str(eff), record, env=env, log=log, node_backends=node_backends).run()
+    res["backend"] = chosen
     res["scenario_file"] = str(eff)
     res["record"] = record
     return res
@@ -239,9 +279,14 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, help="override the scenario's duration [s]")
     ap.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for the node set")
     ap.add_argument("--localhost", action=argparse.BooleanOptionalAction, default=None,
-                    help="restrict DDS discovery to this host (default: yes, unless ROS_* / CYCLONEDDS_URI say otherwise)")
+                    help="ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (--no-localhost: SUBNET); default: the ROS_* / "
+                         "CYCLONEDDS_URI variables, LOCALHOST when none is set")
+    ap.add_argument("--backend", choices=("rclpy", "dds"), default=None,
+                    help="transport of every node: rclpy (ROS 2, the default where it imports) or dds "
+                         "(native Cyclone DDS, faster; README 'Backends')")
     a = ap.parse_args(argv)
-    res = launch(a.scenario, a.record, a.gains, a.duration, domain_id=a.domain_id, localhost=a.localhost)
+    res = launch(a.scenario, a.record, a.gains, a.duration, domain_id=a.domain_id, localhost=a.localhost,
+                 backend=a.backend)
     s = res["summary"] or {}
     print(f"launch: done: {s.get('steps', 0)} steps, real-time factor {s.get('real_time_factor', 0):.2f}, "
           f"misses {sum((s.get('misses') or {}).values())}, died {res['died'] or 'none'}"

@@ -8,7 +8,6 @@ Subscribes /<agent>/state and /formation/reference; publishes /<agent>/command a
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 import time
 
@@ -17,9 +16,10 @@ import numpy as np
 from ..runtime.agent_topics import Inbox, Outbox
 from ..runtime.controller import AgentController
 from ..runtime.messages import REFERENCE_QOS, T_REF, Factory, finite_time, vec
+from ..runtime.node_set import PARAMETERS
 from ..runtime.scenario import ScenarioError, node_scenario
 from ..transport import qos
-from ..transport.node import create_node
+from ..transport.node import create_node, shutdown, split_ros_args
 
 
 class ControllerHost:
@@ -88,8 +88,8 @@ class ControllerHost:
                 self.ctrl[aid].drop(f"control step {step} failed: {exc}")
                 self.failures += 1
                 if self.failures in (1, 10, 100) or self.failures % 1000 == 0:
-                    print(f"agent_controller {aid}: control step {step} failed ({self.failures} so far): {exc}",
-                          file=sys.stderr, flush=True)
+                    self.node.get_logger().warning(
+                        f"{aid}: control step {step} failed ({self.failures} so far): {exc}")
                 out = None
                 late = True
                 if aid in self.last_torque:        # hold explicitly: the lock-step goes on
@@ -131,34 +131,43 @@ def main(argv=None) -> int:
     ap.add_argument("--gain-kind", choices=("hinf", "h2"), help="override the scenario's gains.kind")
     ap.add_argument("--diagnostics-readers", type=int, default=0,
                     help="subscribers every diagnostics topic must have before READY (1: a launched recorder)")
-    args, _ros = ap.parse_known_args(sys.argv[1:] if argv is None else argv)
-    node = create_node("agent_controller", parameters={}, args=sys.argv if argv is None else ["x"] + list(argv))
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = ap.parse_args(split_ros_args(argv)[0])
+    try:
+        node = create_node("agent_controller", parameters=PARAMETERS["agent_controller"], args=["agent_controller", *argv])
+    except ValueError as exc:                      # e.g. a wrong-typed -p override
+        print(f"agent_controller: error: {exc}", file=sys.stderr)
+        return 2
     try:
         sc = node_scenario(node, args.scenario)
-        agents = args.agents or node.get_parameter("agents", None) or node.get_parameter("agent_id", None)
+        agents = args.agents or node.param("agents") or node.param("agent_id")
         if not agents:
             raise ScenarioError("need agent_id or agents (--agents a,b or -p agent_id:=ID)")
-        kind = args.gain_kind or node.get_parameter("gain_kind", None) or sc.gain_kind
+        kind = args.gain_kind or node.param("gain_kind") or sc.gain_kind
+        if kind not in sc.agents[0].gains:
+            raise ScenarioError(f"gain_kind {kind!r}: expected one of {', '.join(sc.agents[0].gains)}")
         ids = [a.strip() for a in str(agents).split(",") if a.strip()]
-        readers = args.diagnostics_readers or int(node.get_parameter("diagnostics_readers", 0))
-        host = ControllerHost(node, sc, ids, kind, pending_timeout=float(sc.cfg["lockstep"]["timeout"]) / 2,
-                              diagnostics_readers=readers)
-        if any(c.role == "follower" for c in host.ctrl.values()):
+        readers = args.diagnostics_readers or node.param("diagnostics_readers")
+        roles = {sc.agent(a).role for a in ids}
+        # compiled before the endpoints exist (a cold numba cache takes seconds): a simulator that
+        # sees this node's endpoints matched (the ROS 2 launch file has no other start signal)
+        # then meets a warm controller, not a step 0 that waits for the compiler
+        if "follower" in roles:
             from ..design.follower_kernels import warm_up
-            warm_up()       # compiled before READY (a cold numba cache takes seconds), not in step 0
-        if any(c.role == "leader" for c in host.ctrl.values()):
+            warm_up()
+        if "leader" in roles:
             from ..design.leader_kernels import warm_up as warm_up_leader
             warm_up_leader()
-    except (ScenarioError, ValueError) as exc:
+        host = ControllerHost(node, sc, ids, kind, pending_timeout=float(sc.cfg["lockstep"]["timeout"]) / 2,
+                              diagnostics_readers=readers)
+    except (ScenarioError, ValueError, KeyError) as exc:
         print(f"agent_controller: error: {exc}", file=sys.stderr)
         node.destroy()
+        shutdown()
         return 2
-    stop = {"flag": False}
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.__setitem__("flag", True))
     ready = False
     try:
-        while not stop["flag"]:
+        while node.ok():               # SIGINT / SIGTERM end it (rclpy: the context is shut down)
             node.spin_once(0.02)
             if host.pending:
                 host.retry(False)
@@ -167,11 +176,14 @@ def main(argv=None) -> int:
             if not ready and host.matched():
                 ready = True
                 print(f"READY agent_controller {','.join(ids)}", flush=True)
+    except KeyboardInterrupt:          # rclpy's SIGINT outside spin_once: a normal stop
+        pass
     finally:
         host.flush_diagnostics()
         dropped = {a: c.dropped for a, c in host.ctrl.items()}
-        print(f"agent_controller {','.join(ids)}: stopped; dropped inputs {dropped}", flush=True)
+        node.get_logger().info(f"{','.join(ids)}: stopped; dropped inputs {dropped}")
         node.destroy()
+        shutdown()
     return 0
 
 

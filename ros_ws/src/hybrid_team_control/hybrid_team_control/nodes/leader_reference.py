@@ -5,27 +5,34 @@ Thin shell around runtime.leader_reference.LeaderReference.
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 
 from ..runtime.leader_reference import LeaderReference
 from ..runtime.messages import REFERENCE_QOS, T_CLOCK, T_REF, Factory, stamp_seconds
+from ..runtime.node_set import PARAMETERS
 from ..runtime.scenario import ScenarioError, node_scenario
 from ..transport import qos
-from ..transport.node import create_node
+from ..transport.node import create_node, shutdown, split_ros_args
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="leader_reference", description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", help="scenario YAML (parameter 'scenario')")
-    args, _ = ap.parse_known_args(sys.argv[1:] if argv is None else argv)
-    node = create_node("leader_reference", args=sys.argv if argv is None else ["x"] + list(argv))
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = ap.parse_args(split_ros_args(argv)[0])
+    try:
+        node = create_node("leader_reference", parameters=PARAMETERS["leader_reference"],
+                           args=["leader_reference", *argv])
+    except ValueError as exc:                      # e.g. a wrong-typed -p override
+        print(f"leader_reference: error: {exc}", file=sys.stderr)
+        return 2
     try:
         sc = node_scenario(node, args.scenario, check_gain_files=False)
         ref = LeaderReference(sc.plan(), sc.control_period, int(sc.cfg["rates"]["reference_lookahead"]), sc.n_steps)
     except (ScenarioError, ValueError) as exc:
         print(f"leader_reference: error: {exc}", file=sys.stderr)
         node.destroy()
+        shutdown()
         return 2
     f = Factory(node)
     pub = node.create_publisher(T_REF, "/formation/reference", REFERENCE_QOS)
@@ -42,20 +49,20 @@ def main(argv=None) -> int:
             t, r01, offs = ref.sample(k)
             pub.publish(f.Ref(header=f.header(t), r01=f.floats(r01),
                               offsets=[f.Offset(agent_id=a, offset=f.floats(v)) for a, v in offs.items()]))
-    stop = {"flag": False}
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.__setitem__("flag", True))
     publish_due()                               # the first window, before the clock starts
     ready = False
     try:
-        while not stop["flag"]:
+        while node.ok():                        # SIGINT / SIGTERM end it
             node.spin_once(0.02)
             publish_due()
             if not ready and sub.matched_count() >= 1 and pub.matched_count() >= 1:
                 ready = True
                 print("READY leader_reference", flush=True)
+    except KeyboardInterrupt:          # rclpy's SIGINT outside spin_once: a normal stop
+        pass
     finally:
         node.destroy()
+        shutdown()
     return 0
 
 

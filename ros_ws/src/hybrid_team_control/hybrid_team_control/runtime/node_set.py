@@ -1,8 +1,11 @@
 """The node set of a scenario, described once: used by the ROS 2 launch file
-(launch/scenario.launch.py) and by `hybrid-team launch` (hybrid_team_sim.launcher)."""
+(launch/scenario.launch.py, `parameters=[spec.parameters]`) and by `hybrid-team launch`
+(hybrid_team_sim.launcher, the same parameters as `--ros-args -p name:=value`).
+
+Light on purpose (the launch file imports it): the scenario module, no numerics beyond it."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from .scenario import Scenario
 
@@ -14,17 +17,50 @@ MODULES = {
 }
 
 
+# The parameters each executable declares, with their typed defaults (what `ros2 param list`
+# shows; the node files declare exactly these)
+PARAMETERS = {
+    "plant_simulator": {"scenario": "", "agents": "", "expected_readers": "1", "injected_readers": 0},
+    "recorder": {"output": "", "scenario": "", "agents": "", "teams": "", "topics": ""},
+    "leader_reference": {"scenario": ""},
+    "agent_controller": {"scenario": "", "agents": "", "agent_id": "", "gain_kind": "", "diagnostics_readers": 0},
+}
+
+
+def ros_param_value(value) -> str:
+    """`value` as the text after `-p name:=` that rcl (and transport.node.parse_ros_args) read
+    back as the same typed value (both parse it as YAML): strings quoted, so '3' stays a string."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    return "'" + str(value).replace("'", "''") + "'"
+
+
 @dataclass(frozen=True)
 class NodeSpec:
     name: str              # process / node name
     package: str
     executable: str
     namespace: str
-    arguments: tuple       # command-line arguments after the executable
+    parameters: dict = field(default_factory=dict)   # declared parameter -> value (PARAMETERS)
+    arguments: tuple = ()  # other command-line arguments (the launcher's --wait-for-start)
+
+    def __post_init__(self):
+        unknown = set(self.parameters) - set(PARAMETERS[self.executable])
+        if unknown:
+            raise ValueError(f"{self.executable}: undeclared parameters {sorted(unknown)}")
 
     @property
     def module(self) -> str:
         return MODULES[(self.package, self.executable)]
+
+    def ros_arguments(self) -> list:
+        """`--ros-args -r __node:=NAME -r __ns:=NS -p name:=value ...`: what `ros2 launch` passes."""
+        out = ["--ros-args", "-r", f"__node:={self.name}", "-r", f"__ns:={self.namespace}"]
+        for k, v in self.parameters.items():
+            out += ["-p", f"{k}:={ros_param_value(v)}"]
+        return out
 
 
 def controller_groups(sc: Scenario) -> list:
@@ -59,26 +95,27 @@ def node_set(sc: Scenario, scenario_file: str, record: str | None = None, gain_k
              wait_for_start: bool = True) -> list:
     """Simulator(s) first, then recorder, leader_reference and the controllers
     (`processes.agents_per_process` agents per process; one per agent by default)."""
-    readers = ["--expected-readers", state_readers(sc, bool(record))] + (["--injected-readers", "1"] if record else [])
-    go = ["--wait-for-start"] if wait_for_start else []
+    sim = {"scenario": scenario_file, "expected_readers": state_readers(sc, bool(record)),
+           "injected_readers": 1 if record else 0}
+    go = ("--wait-for-start",) if wait_for_start else ()
     out = []
     if sc.cfg["processes"]["simulators"] == "per_team":
         for teams in simulator_groups(sc):
             ids = ",".join(a.agent_id for a in sc.agents if a.team in teams)
             name, ns = ((f"plant_simulator_team{teams[0]}", f"/team{teams[0]}") if len(teams) == 1 else
-                        (f"plant_simulator_teams{teams[0]}-{teams[-1]}", "/"))
-            out.append(NodeSpec(name, "hybrid_team_sim", "plant_simulator", ns,
-                                ("--scenario", scenario_file, "--agents", ids, *go, *readers)))
+                        (f"plant_simulator_teams{teams[0]}_{teams[-1]}", "/"))
+            out.append(NodeSpec(name, "hybrid_team_sim", "plant_simulator", ns, {**sim, "agents": ids}, go))
     else:
-        out.append(NodeSpec("plant_simulator", "hybrid_team_sim", "plant_simulator", "/",
-                            ("--scenario", scenario_file, *go, *readers)))
+        out.append(NodeSpec("plant_simulator", "hybrid_team_sim", "plant_simulator", "/", sim, go))
     if record:
-        which = (("--teams", *map(str, sc.teams)) if sc.per_team_topics else ("--agents", *sc.agent_ids))
+        which = ({"teams": ",".join(map(str, sc.teams))} if sc.per_team_topics
+                 else {"agents": ",".join(sc.agent_ids)})
         out.append(NodeSpec("recorder", "hybrid_team_sim", "recorder", "/",
-                            ("--output", record, "--scenario", scenario_file, *which)))
+                            {"output": record, "scenario": scenario_file, **which}))
     out.append(NodeSpec("leader_reference", "hybrid_team_control", "leader_reference", "/",
-                        ("--scenario", scenario_file)))
-    kind = (("--gain-kind", gain_kind) if gain_kind else ()) + (("--diagnostics-readers", "1") if record else ())
+                        {"scenario": scenario_file}))
+    ctrl = {"scenario": scenario_file, "diagnostics_readers": 1 if record else 0,
+            **({"gain_kind": gain_kind} if gain_kind else {})}
     n = int(sc.cfg["processes"]["agents_per_process"])
     for g, group in enumerate(controller_groups(sc)):
         if n == 1:
@@ -87,5 +124,5 @@ def node_set(sc: Scenario, scenario_file: str, record: str | None = None, gain_k
         else:
             name, ns = f"agent_controllers_{g}", "/"
         out.append(NodeSpec(name, "hybrid_team_control", "agent_controller", ns,
-                            ("--scenario", scenario_file, "--agents", ",".join(group), *kind)))
+                            {**ctrl, "agents": ",".join(group)}))
     return out

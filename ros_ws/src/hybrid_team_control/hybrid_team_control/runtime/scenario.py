@@ -13,8 +13,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from ..design.gait import GaitParams
-from ..design.pipeline import load_artifact, verify_artifact
+from ..design.gait_params import GaitParams
 from ..design.reference import FormationPlan
 from ..models.params import load_biped, load_tractor_trailer, parse_yaml
 from ..models.validation import positive_scalar, require_keys
@@ -306,6 +305,7 @@ def _build(path: Path, text: str, cfg: dict) -> Scenario:
 
 def check_gains(sc: Scenario) -> None:
     """Every agent's gain artifact exists, is readable, matches its role and the nominal model."""
+    from ..design.pipeline import load_artifact, verify_artifact
     from ..models.biped import Biped
     from ..models.tractor_trailer import TractorTrailer
     hashes = {"leader": TractorTrailer(load_tractor_trailer()).model_hash, "follower": Biped(load_biped()).model_hash}
@@ -340,7 +340,7 @@ def check_gains(sc: Scenario) -> None:
 
 def node_scenario(node, cli_value=None, check_gain_files: bool = True) -> Scenario:
     """The scenario of a node shell: `--scenario FILE` or the ROS parameter `scenario`."""
-    path = cli_value or node.get_parameter("scenario", None)
+    path = cli_value or node.param("scenario")
     if not path:
         raise ScenarioError("need a scenario (--scenario FILE or -p scenario:=FILE)")
     return load_scenario(path, check_gain_files)

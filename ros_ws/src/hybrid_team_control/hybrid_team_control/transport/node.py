@@ -7,8 +7,10 @@ CDR, ROS 2 QoS, ROS_DOMAIN_ID and the Jazzy discovery-range variables).
     node.create_subscription("hybrid_team_msgs/AgentState", "state", on_state, qos.STATE)
     while running: node.spin_once(0.1)
 
-Parameters: `--ros-args -p name:=value` (and `--params-file`, `-r __ns:=`/`__node:=`) override
-the `parameters` dict, which overrides the default given to `get_parameter`.
+Parameters are declared up front with typed defaults (`create_node(..., parameters={"scenario": ""})`)
+and read with `node.param(name)`; `--ros-args -p name:=value` (and `--params-file`, `-r __ns:=` /
+`__node:=`) override them, with the default's type. SIGINT/SIGTERM end `node.ok()` (rclpy: its
+context's); `shutdown()` at the end of a process. The rclpy backend is transport/rclpy_backend.py.
 """
 from __future__ import annotations
 
@@ -16,6 +18,7 @@ import ctypes as ct
 import math
 import os
 import re
+import signal
 import sys
 import threading
 import time
@@ -25,6 +28,11 @@ from . import cdr, idl, msg_defs
 from . import qos as qos_mod
 
 ENV_BACKEND = "HYBRID_TEAM_BACKEND"
+# With unicast discovery (static peers, LOCALHOST) a participant that joins later is found by the
+# others only when it reaches their port, and Fast DDS (rmw_fastrtps_cpp) probes only the first
+# few participant indices of a peer: the native nodes therefore re-announce to their peers every
+# SPDP_INTERVAL instead of Cyclone's 30 s (design/NOTES.md N31)
+SPDP_INTERVAL = "1s"
 BACKENDS = ("rclpy", "dds")
 _SLICE = 0.05          # longest single DDS wait, so signals (Ctrl-C) are handled promptly
 
@@ -208,6 +216,8 @@ def discovery_config(env=None) -> str | None:
     else:
         xml += "<Discovery><ParticipantIndex>auto</ParticipantIndex>"
         xml += "<MaxAutoParticipantIndex>32</MaxAutoParticipantIndex>"
+        if use_peers:
+            xml += f"<SPDPInterval>{SPDP_INTERVAL}</SPDPInterval>"
     if use_peers:
         xml += "<Peers>" + ('<Peer address="localhost"/>' if localhost else "")
         xml += "".join(f'<Peer address="{p}"/>' for p in (peers if rng != "OFF" else []))
@@ -222,11 +232,66 @@ def _type_name(t) -> str:
 
 def create_node(name: str, namespace: str = "", backend: str = "auto", parameters: dict | None = None,
                 args=None, domain_id: int | None = None):
-    """A node of the selected backend (see select_backend). `args`: command line to read
-    `--ros-args` from (default sys.argv); `domain_id`: overrides $ROS_DOMAIN_ID."""
+    """A node of the selected backend (see select_backend). `parameters`: the node's parameters
+    and their typed defaults (bool, int, float or str), declared up front; `--ros-args -p` and
+    `--params-file` override them, with the default's type. `args`: the command line to read
+    `--ros-args` from (default sys.argv, program name first); `domain_id`: overrides $ROS_DOMAIN_ID."""
     chosen = select_backend(backend)
-    cls = RclpyNode if chosen == "rclpy" else DdsNode
-    return cls(name, namespace, dict(parameters or {}), args, domain_id)
+    if chosen == "rclpy":
+        from .rclpy_backend import node_class
+        return node_class()(name, namespace, dict(parameters or {}), args, domain_id)
+    return DdsNode(name, namespace, dict(parameters or {}), args, domain_id)
+
+
+def shutdown() -> None:
+    """End of the process's ROS side: rclpy.try_shutdown() where rclpy was used (idempotent)."""
+    from .rclpy_backend import shutdown as rclpy_shutdown
+    rclpy_shutdown()
+
+
+_PARAM_TYPES = (bool, int, float, str)
+
+
+def check_parameter_default(name: str, default) -> None:
+    if type(default) not in _PARAM_TYPES:
+        raise TypeError(f"parameter {name!r}: default {default!r} must be a bool, int, float or str "
+                        f"(its type is the parameter's type)")
+
+
+def typed_override(name: str, default, value):
+    """An override of a parameter, checked against the type of its default as rclpy checks it
+    (InvalidParameterTypeException there, ValueError here); an int is accepted for a float."""
+    want = type(default)
+    if want is float and type(value) is int:
+        return float(value)
+    if type(value) is not want:
+        raise ValueError(f"parameter {name!r}: override {value!r} is a {type(value).__name__}, "
+                         f"but the parameter is a {want.__name__} (default {default!r})")
+    return value
+
+
+# SIGINT/SIGTERM for DDS nodes, as rclpy.init installs them for rclpy's: the first stops every
+# node's ok() (and so its loop); a custom handler installed before is still called
+_shutdown = {"requested": False, "installed": False, "previous": {}}
+
+
+def _on_signal(signum, frame):
+    _shutdown["requested"] = True
+    prev = _shutdown["previous"].get(signum)
+    if callable(prev) and prev not in (signal.default_int_handler,):
+        prev(signum, frame)
+
+
+def _install_signal_handlers() -> None:
+    if _shutdown["installed"] or threading.current_thread() is not threading.main_thread():
+        return
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        _shutdown["previous"][sig] = signal.signal(sig, _on_signal)
+    _shutdown["installed"] = True
+
+
+def shutdown_requested() -> bool:
+    return _shutdown["requested"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -395,6 +460,43 @@ class Timer:
         self.cancelled = True
 
 
+class NodeLogger:
+    """What `DdsNode.get_logger()` returns: rclpy's logger methods, printed as rcutils formats
+    them by default (`[LEVEL] [seconds.nanoseconds] [node name]: message`, on stderr)."""
+    LEVELS = ("DEBUG", "INFO", "WARN", "ERROR", "FATAL")
+
+    def __init__(self, name: str):
+        self.name = name
+        self.threshold = self.LEVELS.index(os.environ.get("HYBRID_TEAM_LOG_LEVEL", "INFO").upper()
+                                           if os.environ.get("HYBRID_TEAM_LOG_LEVEL", "INFO").upper()
+                                           in self.LEVELS else "INFO")
+
+    def _log(self, level: str, msg) -> bool:
+        if self.LEVELS.index(level) < self.threshold:
+            return False
+        t = time.time_ns()
+        print(f"[{level}] [{t // 1_000_000_000}.{t % 1_000_000_000:09d}] [{self.name}]: {msg}",
+              file=sys.stderr, flush=True)
+        return True
+
+    def debug(self, msg, **_):
+        return self._log("DEBUG", msg)
+
+    def info(self, msg, **_):
+        return self._log("INFO", msg)
+
+    def warning(self, msg, **_):
+        return self._log("WARN", msg)
+
+    warn = warning
+
+    def error(self, msg, **_):
+        return self._log("ERROR", msg)
+
+    def fatal(self, msg, **_):
+        return self._log("FATAL", msg)
+
+
 class DdsNode:
     backend = "dds"
 
@@ -404,13 +506,18 @@ class DdsNode:
             sys.argv if args is None else args, name, namespace)
         if not _TOKEN.match(self.name):
             raise ValueError(f"invalid node name {self.name!r}")
-        self._params = {**parameters, **overrides}
+        for pname, default in parameters.items():
+            check_parameter_default(pname, default)
+        self._params = {k: (typed_override(k, d, overrides[k]) if k in overrides else d)
+                        for k, d in parameters.items()}
+        _install_signal_handlers()
         self.domain_id = domain_id_from_env() if domain_id is None else int(domain_id)
         self._domain = _Domain.acquire(self.domain_id)
         self._waitset = WaitSet(self._domain.participant)
         self._pubs, self._subs, self._timers = [], [], []
         self._take_by_attach, self._triggered = {}, (ct.c_void_p * 1)()
         self._destroyed = False
+        self._logger = None
 
     @property
     def fully_qualified_name(self) -> str:
@@ -478,7 +585,7 @@ class DdsNode:
                 time.sleep(min(limit - now, _SLICE))
             if self._timers:
                 ran += self._fire_timers()
-            if ran or time.monotonic() >= deadline:
+            if ran or time.monotonic() >= deadline or _shutdown["requested"]:
                 return ran
 
     def wait_for(self, predicate, timeout_sec: float) -> bool:
@@ -486,13 +593,26 @@ class DdsNode:
         end = time.monotonic() + timeout_sec
         while not predicate():
             left = end - time.monotonic()
-            if left <= 0:
+            if left <= 0 or not self.ok():
                 return bool(predicate())
             self.spin_once(min(left, 0.01))
         return True
 
-    def get_parameter(self, name: str, default=None):
-        return self._params.get(name, default)
+    def get_logger(self) -> NodeLogger:
+        """The node's logger (rclpy's interface: info, warning, error, ...)."""
+        if self._logger is None:
+            self._logger = NodeLogger(self.fully_qualified_name.lstrip("/").replace("/", "."))
+        return self._logger
+
+    def param(self, name: str):
+        """The value of a declared parameter (its override from --ros-args, else its default)."""
+        if name not in self._params:
+            raise KeyError(f"{self.fully_qualified_name}: parameter {name!r} was not declared")
+        return self._params[name]
+
+    def ok(self) -> bool:
+        """False once the node is destroyed or SIGINT/SIGTERM arrived (rclpy: context.ok())."""
+        return not self._destroyed and not _shutdown["requested"]
 
     def destroy(self):
         if self._destroyed:
@@ -506,102 +626,3 @@ class DdsNode:
         self._subs, self._pubs, self._timers = [], [], []
         _delete(self._waitset)
         self._domain.release()
-
-
-# ---------------------------------------------------------------------------------------------
-# rclpy backend (cannot be exercised on machines without ROS 2)
-
-class _RclpyPublisher:
-    def __init__(self, pub):
-        self._pub = pub
-        self.publish = pub.publish
-
-    def matched_count(self) -> int:
-        return self._pub.get_subscription_count()
-
-
-class _RclpySubscription:
-    def __init__(self, sub):
-        self._sub = sub
-
-    def matched_count(self) -> int:
-        return self._sub.get_publisher_count()
-
-
-class RclpyNode:
-    backend = "rclpy"
-
-    def __init__(self, name: str, namespace: str, parameters: dict, args, domain_id):
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        if not rclpy.ok():
-            rclpy.init(args=args, domain_id=domain_id)
-            cli_args = None
-        else:
-            cli_args = list(args) if args is not None else None
-        self._node = rclpy.create_node(name, namespace=normalize_namespace(namespace),
-                                       cli_args=cli_args)
-        self.name, self.namespace = self._node.get_name(), self._node.get_namespace()
-        self.domain_id = self._node.context.get_domain_id()
-        self._params = parameters
-        self._executor = SingleThreadedExecutor(context=self._node.context)
-        self._executor.add_node(self._node)
-        self._ran = 0
-
-    @property
-    def fully_qualified_name(self) -> str:
-        return self._node.get_fully_qualified_name()
-
-    def message_type(self, type_name):
-        return idl.rosidl_message_type(_type_name(type_name))
-
-    def resolve_topic(self, topic: str) -> str:
-        return resolve_topic(topic, self.namespace, self.name)
-
-    def _counted(self, callback):
-        def run(*a):
-            self._ran += 1
-            callback(*a)
-        return run
-
-    def create_publisher(self, type_name, topic: str, qos=qos_mod.STATE):
-        return _RclpyPublisher(self._node.create_publisher(
-            self.message_type(type_name), topic, qos_mod.to_rclpy(qos)))
-
-    def create_subscription(self, type_name, topic: str, callback, qos=qos_mod.STATE, raw: bool = False):
-        return _RclpySubscription(self._node.create_subscription(
-            self.message_type(type_name), topic, self._counted(callback), qos_mod.to_rclpy(qos), raw=raw))
-
-    def create_timer(self, period_sec: float, callback):
-        return self._node.create_timer(period_sec, self._counted(callback))
-
-    def spin_once(self, timeout_sec: float | None = None) -> int:
-        # rclpy's spin_once runs at most one callback: keep going without waiting while work is ready
-        start = self._ran
-        self._executor.spin_once(timeout_sec=timeout_sec)
-        last = start
-        while self._ran != last:
-            last = self._ran
-            self._executor.spin_once(timeout_sec=0)
-        return self._ran - start
-
-    wait_for = DdsNode.wait_for
-
-    def get_parameter(self, name: str, default=None):
-        if not self._node.has_parameter(name):
-            value = self._params.get(name, default)
-            if isinstance(value, tuple):
-                value = list(value)
-            if value is None:
-                from rcl_interfaces.msg import ParameterDescriptor
-                self._node.declare_parameter(name, None, ParameterDescriptor(dynamic_typing=True))
-            else:
-                self._node.declare_parameter(name, value)
-        return self._node.get_parameter(name).value
-
-    def destroy(self):
-        if self._node is not None:
-            self._executor.remove_node(self._node)
-            self._node.destroy_node()
-            self._executor.shutdown()
-            self._node = None

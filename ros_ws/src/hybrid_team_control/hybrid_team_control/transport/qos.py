@@ -30,7 +30,7 @@ class QosProfile:
 STATE = QosProfile()                                                   # = rmw_qos_profile_default
 LATCHED = QosProfile(durability="transient_local", depth=1)            # /formation/reference
 CLOCK = QosProfile(reliability="best_effort", depth=1)                 # = rclcpp::ClockQoS (readers)
-CLOCK_PUBLISHER = QosProfile(depth=1)                                  # reliable: matches both
+CLOCK_PUBLISHER = QosProfile(depth=100)   # reliable: matches both; deep enough that a lost sample is resent (a recorder gets every step)
 
 
 def as_profile(qos) -> QosProfile:

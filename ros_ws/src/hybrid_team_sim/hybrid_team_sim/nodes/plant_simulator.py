@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import json
 import select
-import signal
 import sys
 import time
 
@@ -21,9 +20,10 @@ import numpy as np
 
 from hybrid_team_control.runtime.agent_topics import Inbox, Outbox
 from hybrid_team_control.runtime.messages import T_CLOCK, Factory, vec
+from hybrid_team_control.runtime.node_set import PARAMETERS
 from hybrid_team_control.runtime.scenario import ScenarioError, node_scenario
 from hybrid_team_control.transport import qos
-from hybrid_team_control.transport.node import create_node
+from hybrid_team_control.transport.node import create_node, shutdown, split_ros_args
 
 from ..plant import TORQUE_SIZE, PlantSimulator
 
@@ -152,7 +152,7 @@ class SimulatorHost:
         deadline = time.monotonic() + timeout if wall_deadline is None else wall_deadline
         def complete():
             return len(self.cmd) + len(self.cut - set(self.cmd)) >= want and all(sim.k in self.ext.get(e, {}) for e in need_ext)
-        while not complete() and time.monotonic() < deadline:
+        while not complete() and time.monotonic() < deadline and self.node.ok():
             if queue:                  # commands that are in first, then a few ground-truth messages
                 self.node.spin_once(0.0)
                 for aid, msg in queue[:3]:
@@ -234,37 +234,52 @@ def main(argv=None) -> int:
     ap.add_argument("--wait-for-start", action="store_true",
                     help="after matching, wait for a 'start' line on stdin (the launcher's go)")
     ap.add_argument("--summary", help="write the run summary JSON here")
-    args, _ = ap.parse_known_args(sys.argv[1:] if argv is None else argv)
-    node = create_node("plant_simulator", args=sys.argv if argv is None else ["x"] + list(argv))
-    stop = {"flag": False}
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.__setitem__("flag", True))
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = ap.parse_args(split_ros_args(argv)[0])
+    try:
+        node = create_node("plant_simulator", parameters=PARAMETERS["plant_simulator"],
+                           args=["plant_simulator", *argv])
+    except ValueError as exc:                      # e.g. a wrong-typed -p override
+        print(f"plant_simulator: error: {exc}", file=sys.stderr)
+        return 2
     try:
         sc = node_scenario(node, args.scenario, check_gain_files=False)
-        agents = args.agents or node.get_parameter("agents", None)
+        agents = args.agents or node.param("agents")
         ids = [a.strip() for a in str(agents).split(",")] if agents else None
         sim = PlantSimulator(sc, ids)
-        readers = _readers(args.expected_readers or node.get_parameter("expected_readers", 1))
-        inj = args.injected_readers or int(node.get_parameter("injected_readers", 0))
+        readers = _readers(args.expected_readers or node.param("expected_readers"))
+        inj = args.injected_readers or node.param("injected_readers")
         host = SimulatorHost(node, sim, readers, inj)     # PlantSimulator has loaded its kernels
-    except (ScenarioError, ValueError) as exc:
+    except (ScenarioError, ValueError, KeyError) as exc:
         print(f"plant_simulator: error: {exc}", file=sys.stderr)
         node.destroy()
+        shutdown()
         return 2
+    try:
+        return _run(node, sc, sim, host, args)
+    except KeyboardInterrupt:          # rclpy's SIGINT outside spin_once: stopped
+        return 130
+    finally:
+        node.destroy()
+        shutdown()
+
+
+def _run(node, sc, sim, host, args) -> int:
+    """Wait until matched (and for the launcher's go), then step the run to its end."""
     ls = sc.cfg["lockstep"]
     t_wait = time.monotonic() + float(ls["start_timeout"])
-    while not host.matched() and not stop["flag"]:
+    while not host.matched() and node.ok():
         if time.monotonic() > t_wait:
             print("plant_simulator: error: endpoints not matched within lockstep.start_timeout", file=sys.stderr)
-            node.destroy()
             return 4
         node.spin_once(0.05)
+    if not node.ok():
+        return 130
     print(f"READY plant_simulator {len(sim.agents)} agents", flush=True)
-    if args.wait_for_start and not stop["flag"]:
+    if args.wait_for_start:
         while not _wait_start_line(0.1):
             node.spin_once(0.0)
-            if stop["flag"] or time.monotonic() > t_wait:
-                node.destroy()
+            if not node.ok() or time.monotonic() > t_wait:
                 return 4
     n = sc.n_steps
     wall0 = time.perf_counter()
@@ -272,7 +287,7 @@ def main(argv=None) -> int:
     timeout = float(ls["timeout"])
     realtime = ls["mode"] == "realtime"
     mono0 = time.monotonic()
-    while sim.k < n and not stop["flag"]:
+    while sim.k < n and node.ok():             # SIGINT / SIGTERM end the run early
         if realtime:
             host.run_step(timeout, wall_deadline=mono0 + (sim.k + 1) * sc.control_period)
             lag = time.monotonic() - (mono0 + sim.k * sc.control_period)
@@ -285,7 +300,8 @@ def main(argv=None) -> int:
             print(f"plant_simulator: t = {sim.t:7.2f} / {sc.duration:g} s  ({100 * sim.k / n:3.0f} %, "
                   f"real-time factor {sim.t / max(el, 1e-9):.2f}, misses {sum(host.misses.values())})", flush=True)
     host.k, host.cut = sim.k, set()
-    host.publish_states()                      # the final state
+    if node.ok():
+        host.publish_states()                  # the final state
     wall = time.perf_counter() - wall0
     summary = {"steps": sim.k, "t_end": sim.t, "wall_s": wall, "real_time_factor": sim.t / max(wall, 1e-9),
                "misses": host.misses, "dropped_commands": host.dropped, "link_drops": host.link_drops,
@@ -301,7 +317,6 @@ def main(argv=None) -> int:
             json.dump(summary, fh, indent=1)
     print("SUMMARY " + json.dumps(summary), flush=True)
     node.spin_once(0.2)                        # let reliable writers flush
-    node.destroy()
     return 0 if summary["completed"] else 5
 
 

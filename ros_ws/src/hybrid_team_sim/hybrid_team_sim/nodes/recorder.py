@@ -174,7 +174,7 @@ def run_recorder(output, topics=None, agents=None, scenario=None, scenario_yaml=
         log(f"[recorder] recording {len(specs)} topics to {out}")
         ready = False
         end = None if duration is None else time.monotonic() + float(duration)
-        while not flag.is_set():
+        while not flag.is_set() and node.ok():
             if end is not None and time.monotonic() >= end:
                 break
             node.spin_once(0.05)
@@ -182,6 +182,8 @@ def run_recorder(output, topics=None, agents=None, scenario=None, scenario_yaml=
             if not ready and all(sub.matched_count() >= 1 for sub in subs):
                 ready = True                  # every topic has a publisher: the launcher may start
                 print("READY recorder", flush=True)
+    except KeyboardInterrupt:          # rclpy's SIGINT: a normal stop, the file is closed below
+        pass
     except Exception as exc:          # noqa: BLE001 - reported, file closed, non-zero exit
         error = exc
     finally:
@@ -234,18 +236,21 @@ def main(argv=None) -> int:
     from hybrid_team_control.transport.node import split_ros_args
     own, ros_args = split_ros_args(sys.argv[1:] if argv is None else argv)
     ns = build_parser().parse_args(own)
+    from hybrid_team_control.runtime.node_set import PARAMETERS
     from hybrid_team_control.transport import create_node
+    from hybrid_team_control.transport.node import shutdown
     try:
-        node = create_node("recorder", backend=ns.backend, args=ros_args)
+        node = create_node("recorder", backend=ns.backend, parameters=PARAMETERS["recorder"],
+                           args=["recorder", *ros_args])
     except Exception as exc:          # noqa: BLE001
         print(f"recorder: cannot create the node: {exc}", file=sys.stderr)
         return 1
     try:
-        output = ns.output or node.get_parameter("output", None)
-        agents = ns.agents if ns.agents is not None else _as_list(node.get_parameter("agents", None))
-        teams = ns.teams if ns.teams is not None else _as_list(node.get_parameter("teams", None))
-        topics = ns.topics if ns.topics is not None else _as_list(node.get_parameter("topics", None))
-        scenario = ns.scenario or node.get_parameter("scenario", None)
+        output = ns.output or node.param("output")
+        agents = ns.agents if ns.agents is not None else _as_list(node.param("agents"))
+        teams = ns.teams if ns.teams is not None else _as_list(node.param("teams"))
+        topics = ns.topics if ns.topics is not None else _as_list(node.param("topics"))
+        scenario = ns.scenario or node.param("scenario") or None
         if not output:
             print("recorder: no output file (--output or -p output:=FILE)", file=sys.stderr)
             return 2
@@ -261,6 +266,7 @@ def main(argv=None) -> int:
             return 2
     finally:
         node.destroy()
+        shutdown()
     return 0 if summary["ok"] else 1
 
 
