@@ -6,7 +6,9 @@ processes over our node wrapper (the state -> command leg of the lock-step loop)
 
 First the codec section: us per message to encode and decode AgentState, AgentCommand and
 ControllerDiagnostics with cyclonedds's IdlStruct serialize/deserialize and with the generated
-codec of transport/cdr.py that the DDS backend uses (same bytes, checked), and their ratio.
+codec of transport/cdr.py that the DDS backend uses (same bytes, checked), and their ratio; then,
+where rclpy imports, rosidl's own path (build the message, rclpy.serialization) against the codec
+that the rclpy backend puts on the wire instead.
 
 The echo process is this script with --echo. Both use ROS 2 default QoS (reliable, keep-last 10)
 and ROS_LOCALHOST_ONLY=1 unless ROS_LOCALHOST_ONLY / ROS_AUTOMATIC_DISCOVERY_RANGE are set.
@@ -64,6 +66,29 @@ def codec_section(number: int = 5000, repeat: int = 5) -> None:
         print(f"  {type_name.split('/')[-1]:<22}{len(data):>6}  {ser:>18.2f} {enc:>7.2f} {ser / enc:>5.1f}x"
               f"  {des:>18.2f} {dec:>7.2f} {des / dec:>5.1f}x")
     print(f"  (load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)")
+    try:
+        from rclpy.serialization import deserialize_message, serialize_message
+    except ImportError:
+        print("  (rclpy is not importable here: no rosidl comparison)")
+        return
+    print("rosidl (rclpy.serialization, what plain rclpy does per message: build the rosidl message from "
+          "the values, serialize; deserialize, values back as a numpy array) vs the generated codec "
+          "(the rclpy backend's data path, N32), us per message:")
+    print(f"  {'message':<22}  {'build+encode: rosidl':>20} {'cdr.py':>7} {'ratio':>6}"
+          f"  {'decode: rosidl':>14} {'cdr.py':>7} {'ratio':>6}")
+    import numpy as np
+    for type_name, values in CODEC_SAMPLES.items():
+        c, R, L = cdr.codec(type_name), idl.rosidl_message_type(type_name), cdr.message_class(type_name)
+        arrays = {k: np.asarray(v, dtype=float) for k, v in values.items() if isinstance(v, list)}
+        scalars = {k: v for k, v in values.items() if not isinstance(v, list)}
+        data = c.encode(L(**scalars, **arrays))
+        first = next(iter(arrays))
+        ros_enc = us(lambda: serialize_message(R(**scalars, **{k: a.tolist() for k, a in arrays.items()})))
+        our_enc = us(lambda: c.encode(L(**scalars, **arrays), True))
+        ros_dec = us(lambda: np.asarray(getattr(deserialize_message(data, R), first)))
+        our_dec = us(lambda: getattr(c.decode(data), first))
+        print(f"  {type_name.split('/')[-1]:<22}  {ros_enc:>20.2f} {our_enc:>7.2f} {ros_enc / our_enc:>5.1f}x"
+              f"  {ros_dec:>14.2f} {our_dec:>7.2f} {ros_dec / our_dec:>5.1f}x")
 
 
 def echo(backend: str) -> None:

@@ -23,11 +23,10 @@ from launch_ros.actions import Node
 
 
 def default_scenario() -> str:
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        return os.path.join(get_package_share_directory("hybrid_team_control"), "scenarios", "paper.yaml")
-    except Exception:  # noqa: BLE001 - source tree
-        return os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "scenarios", "paper.yaml")
+    """The shipped paper scenario: the installed share/hybrid_team_control (ament index or install
+    prefix), or the source checkout's (hybrid_team_control.resources)."""
+    from hybrid_team_control import resources
+    return str(resources.find_data("scenarios/paper.yaml"))
 
 
 def node_actions(path: str, record, gain_kind, backend: str) -> list:

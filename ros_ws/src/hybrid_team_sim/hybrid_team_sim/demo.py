@@ -14,17 +14,18 @@ from hybrid_team_control.runtime.scenario import ScenarioError, load_scenario
 
 from .launcher import exit_codes
 
-DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "hybrid_team_control" / "scenarios" / "paper.yaml"
+# the shipped paper scenario, relative to share/hybrid_team_control (installed) or to the package's
+# source folder (running from the checkout); hybrid_team_control.resources finds it
+DEFAULT_SCENARIO = Path("scenarios") / "paper.yaml"
 
 
 def default_scenario() -> Path:
-    if DEFAULT_SCENARIO.is_file():
-        return DEFAULT_SCENARIO
-    try:                                       # installed by colcon
-        from ament_index_python.packages import get_package_share_directory
-        return Path(get_package_share_directory("hybrid_team_control")) / "scenarios" / "paper.yaml"
-    except Exception as exc:                   # noqa: BLE001
-        raise ScenarioError(f"the shipped paper scenario was not found ({DEFAULT_SCENARIO})") from exc
+    """The installed (ament index / install prefix) or, from the checkout, the source paper scenario."""
+    from hybrid_team_control import resources
+    try:
+        return resources.find_data(DEFAULT_SCENARIO)
+    except FileNotFoundError as exc:
+        raise ScenarioError(f"the shipped paper scenario was not found: {exc}") from None
 
 
 def run_demo(out_dir, controller: str = "both", duration: float | None = None, scenario=None,

@@ -19,7 +19,7 @@ from ..runtime.messages import REFERENCE_QOS, T_REF, Factory, finite_time, vec
 from ..runtime.node_set import PARAMETERS
 from ..runtime.scenario import ScenarioError, node_scenario
 from ..transport import qos
-from ..transport.node import create_node, shutdown, split_ros_args
+from ..transport.node import node_for_main, shutdown, split_ros_args
 
 
 class ControllerHost:
@@ -133,10 +133,8 @@ def main(argv=None) -> int:
                     help="subscribers every diagnostics topic must have before READY (1: a launched recorder)")
     argv = sys.argv[1:] if argv is None else list(argv)
     args = ap.parse_args(split_ros_args(argv)[0])
-    try:
-        node = create_node("agent_controller", parameters=PARAMETERS["agent_controller"], args=["agent_controller", *argv])
-    except ValueError as exc:                      # e.g. a wrong-typed -p override
-        print(f"agent_controller: error: {exc}", file=sys.stderr)
+    node = node_for_main("agent_controller", PARAMETERS["agent_controller"], argv)
+    if node is None:
         return 2
     try:
         sc = node_scenario(node, args.scenario)

@@ -12,7 +12,7 @@ from ..runtime.messages import REFERENCE_QOS, T_CLOCK, T_REF, Factory, stamp_sec
 from ..runtime.node_set import PARAMETERS
 from ..runtime.scenario import ScenarioError, node_scenario
 from ..transport import qos
-from ..transport.node import create_node, shutdown, split_ros_args
+from ..transport.node import node_for_main, shutdown, split_ros_args
 
 
 def main(argv=None) -> int:
@@ -20,11 +20,8 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", help="scenario YAML (parameter 'scenario')")
     argv = sys.argv[1:] if argv is None else list(argv)
     args = ap.parse_args(split_ros_args(argv)[0])
-    try:
-        node = create_node("leader_reference", parameters=PARAMETERS["leader_reference"],
-                           args=["leader_reference", *argv])
-    except ValueError as exc:                      # e.g. a wrong-typed -p override
-        print(f"leader_reference: error: {exc}", file=sys.stderr)
+    node = node_for_main("leader_reference", PARAMETERS["leader_reference"], argv)
+    if node is None:
         return 2
     try:
         sc = node_scenario(node, args.scenario, check_gain_files=False)

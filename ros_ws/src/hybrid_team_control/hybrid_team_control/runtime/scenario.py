@@ -195,14 +195,30 @@ def _vector(where: str, value, size: int) -> list:
     return a.tolist()
 
 
-def _resolve(base: Path, p) -> Path:
-    p = Path(str(p))
+def _resolve_roots(base: Path) -> list:
+    """Where a relative path of the scenario file `base` is looked for, in order: the scenario's
+    folder, the working directory, then (`resources.data_roots`) the source checkout when running
+    from it and the installed share/hybrid_team_control (found through the ament index or the
+    install prefix), which holds design/gains like the repository root does."""
+    from .. import resources
+    out = []
+    for root in (base.parent, Path.cwd(), *resources.data_roots()):
+        if root not in out:
+            out.append(root)
+    return out
+
+
+def _resolve(base: Path, p, key: str = "gains.dir") -> Path:
+    """An absolute path as it is; a relative one against `_resolve_roots(base)`, the first that
+    exists; none existing is a ScenarioError naming every place searched."""
+    p = Path(str(p)).expanduser()
     if p.is_absolute():
         return p
-    for root in (base.parent, Path.cwd(), Path(__file__).resolve().parents[5]):
+    roots = _resolve_roots(base)
+    for root in roots:
         if (root / p).exists():
             return (root / p).resolve()
-    return (base.parent / p).resolve()
+    raise ScenarioError(f"{base}: {key}: {p} not found; searched " + ", ".join(str(r / p) for r in roots))
 
 
 def _build(path: Path, text: str, cfg: dict) -> Scenario:

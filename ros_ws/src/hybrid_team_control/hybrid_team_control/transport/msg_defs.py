@@ -2,9 +2,9 @@
 
 The `.msg` files are the one source of truth: rclpy uses the classes rosidl generates from them,
 the Cyclone DDS backend builds its IDL types from the parse here, and the recorder stores their text.
-Search order for `<pkg>/msg/<Name>.msg`: $HYBRID_TEAM_INTERFACES_PATH (colon-separated roots that
-hold package folders), the ament prefixes' `share/` ($AMENT_PREFIX_PATH), this repository's
-`ros_ws/src`, and the copies of common_interfaces bundled in `interfaces/`.
+Search order for `<pkg>/msg/<Name>.msg`: see `search_roots` ($HYBRID_TEAM_INTERFACES_PATH, the
+ament prefixes, the checkout's `ros_ws/src`, the installed `share/` folders, the bundled copies of
+common_interfaces in `interfaces/`).
 """
 from __future__ import annotations
 
@@ -83,13 +83,39 @@ def normalize(type_name: str, package: str | None = None) -> str:
 
 
 def search_roots() -> list:
+    """Folders holding `<pkg>/msg/<Name>.msg`, in search order: $HYBRID_TEAM_INTERFACES_PATH; the
+    `share/` of every ament prefix ($AMENT_PREFIX_PATH); the checkout's `ros_ws/src` when this
+    package runs from the source tree; the `share/` of the install prefixes of this package, of the
+    generated Python package `hybrid_team_msgs` and of sys.prefix (an installed hybrid_team_msgs:
+    the venv `./run` builds it into, a colcon or pip install; `resources.share_roots`); last, the
+    common_interfaces copies bundled in `interfaces/`."""
+    from .. import resources
     roots = [Path(p) for p in os.environ.get("HYBRID_TEAM_INTERFACES_PATH", "").split(os.pathsep) if p]
     roots += [Path(p) / "share" for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
-    repo_src = _HERE.parents[2]              # ros_ws/src when running from the source tree
-    if (repo_src / "hybrid_team_msgs" / "msg").is_dir():
-        roots.append(repo_src)
+    if resources.source_roots():             # ros_ws/src of the checkout this package runs from
+        repo_src = _HERE.parents[2]
+        if (repo_src / "hybrid_team_msgs" / "package.xml").is_file():
+            roots.append(repo_src)
+    own = resources.install_prefix()
+    if own is not None:
+        roots.append(own / "share")
+    try:                                     # where rosidl installed the Python package, if anywhere
+        import importlib.util
+        spec = importlib.util.find_spec("hybrid_team_msgs")
+        locations = list(spec.submodule_search_locations or []) if spec else []
+    except (ImportError, ValueError):
+        locations = []
+    for loc in locations:
+        prefix = resources.install_prefix(Path(loc).resolve())
+        if prefix is not None:
+            roots.append(prefix / "share")
+    roots += resources.share_roots()         # (ament prefixes, own prefix: already in) + sys.prefix
     roots.append(_HERE / "interfaces")
-    return roots
+    out = []
+    for r in roots:
+        if r not in out:
+            out.append(r)
+    return out
 
 
 def find_msg_file(type_name: str) -> Path:

@@ -243,6 +243,29 @@ def create_node(name: str, namespace: str = "", backend: str = "auto", parameter
     return DdsNode(name, namespace, dict(parameters or {}), args, domain_id)
 
 
+def spin_until(node, predicate, timeout_sec: float) -> bool:
+    """Spin `node` (either backend) until predicate() is true (True) or timeout_sec passes or the
+    node is shut down (predicate() then)."""
+    end = time.monotonic() + timeout_sec
+    while not predicate():
+        left = end - time.monotonic()
+        if left <= 0 or not node.ok():
+            return bool(predicate())
+        node.spin_once(min(left, 0.01))
+    return True
+
+
+def node_for_main(executable: str, parameters: dict, argv: list):
+    """The node of an executable's main (its declared `parameters`, `argv` without the program
+    name), or None after one line `<executable>: error: <reason>` on stderr (e.g. a wrong-typed
+    `-p` override)."""
+    try:
+        return create_node(executable, parameters=parameters, args=[executable, *argv])
+    except ValueError as exc:
+        print(f"{executable}: error: {exc}", file=sys.stderr)
+        return None
+
+
 def shutdown() -> None:
     """End of the process's ROS side: rclpy.try_shutdown() where rclpy was used (idempotent)."""
     from .rclpy_backend import shutdown as rclpy_shutdown
@@ -431,12 +454,7 @@ class DdsSubscription:
         return ran
 
     def _decode_failed(self, exc) -> None:
-        self.decode_errors += 1
-        self.last_decode_error = str(exc)
-        n = self.decode_errors
-        if n in (1, 10, 100) or n % 1000 == 0:
-            print(f"[dds] {self.topic}: dropped a sample that does not decode ({n} so far): {exc}",
-                  file=sys.stderr, flush=True)
+        count_decode_error(self, exc, "dds")
 
     def matched_count(self) -> int:
         return self._reader.get_subscription_matched_status().current_count
@@ -444,6 +462,17 @@ class DdsSubscription:
     def destroy(self):
         _delete(self._cond)
         _delete(self._reader)
+
+
+def count_decode_error(sub, exc, backend: str) -> None:
+    """A sample of subscription `sub` did not decode: dropped, counted in `sub.decode_errors`
+    (`sub.last_decode_error` says why), reported on stderr the 1st, 10th, 100th, every 1000th time."""
+    sub.decode_errors += 1
+    sub.last_decode_error = str(exc)
+    n = sub.decode_errors
+    if n in (1, 10, 100) or n % 1000 == 0:
+        print(f"[{backend}] {sub.topic}: dropped a sample that does not decode ({n} so far): {exc}",
+              file=sys.stderr, flush=True)
 
 
 class Timer:
@@ -589,14 +618,19 @@ class DdsNode:
                 return ran
 
     def wait_for(self, predicate, timeout_sec: float) -> bool:
-        """Spin until predicate() is true (True) or timeout_sec passes (False)."""
+        return spin_until(self, predicate, timeout_sec)
+
+    def wait_for_acks(self, timeout_sec: float) -> bool:
+        """Block until every matched reliable reader acknowledged all this node's publishers wrote
+        (or timeout_sec passes): what a node does before it exits, so that its last samples are
+        not lost with its writers. True if all were acknowledged."""
+        from cyclonedds.util import duration
         end = time.monotonic() + timeout_sec
-        while not predicate():
-            left = end - time.monotonic()
-            if left <= 0 or not self.ok():
-                return bool(predicate())
-            self.spin_once(min(left, 0.01))
-        return True
+        ok = True
+        for p in self._pubs:
+            left = max(0.0, end - time.monotonic())
+            ok = p._writer.wait_for_acks(duration(seconds=left)) and ok
+        return ok
 
     def get_logger(self) -> NodeLogger:
         """The node's logger (rclpy's interface: info, warning, error, ...)."""

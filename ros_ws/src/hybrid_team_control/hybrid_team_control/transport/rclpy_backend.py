@@ -83,12 +83,8 @@ class RclpySubscription:
         self.on_bytes = on_bytes
 
     def _decode_failed(self, exc) -> None:
-        self.decode_errors += 1
-        self.last_decode_error = str(exc)
-        n = self.decode_errors
-        if n in (1, 10, 100) or n % 1000 == 0:
-            print(f"[rclpy] {self.topic}: dropped a sample that does not decode ({n} so far): {exc}",
-                  file=sys.stderr, flush=True)
+        from .node import count_decode_error
+        count_decode_error(self, exc, "rclpy")
 
     def matched_count(self) -> int:
         return self._sub.get_publisher_count()
@@ -108,7 +104,6 @@ def node_class():
     """The RclpyNode class (built on first use, so that importing this module needs no rclpy)."""
     if _class:
         return _class[0]
-    import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.node import Node
 
@@ -129,6 +124,7 @@ def node_class():
             self.name, self.namespace = self.get_name(), self.get_namespace()
             self.domain_id = self.context.get_domain_id()
             self._ran = 0
+            self._own_pubs = []
             self._destroyed = self._interrupted = False
             self._typed = {}
             for pname, default in (parameters or {}).items():
@@ -187,6 +183,7 @@ def node_class():
                 return super().create_publisher(msg_type, topic, q, **kwargs)
             name = _type_name(msg_type)
             pub = super().create_publisher(idl.rosidl_message_type(name), topic, q, **kwargs)
+            self._own_pubs.append(pub)
             return RclpyPublisher(pub, name)
 
         def create_subscription(self, msg_type, topic: str, callback, qos_profile=qos_mod.STATE,
@@ -228,14 +225,20 @@ def node_class():
             return self._ran - start
 
         def wait_for(self, predicate, timeout_sec: float) -> bool:
+            from .node import spin_until
+            return spin_until(self, predicate, timeout_sec)
+
+        def wait_for_acks(self, timeout_sec: float) -> bool:
+            """Block until every matched reliable reader acknowledged all this node's publishers
+            wrote, or timeout_sec passes (Publisher.wait_for_all_acked). True if all were."""
             import time
-            end = time.monotonic() + timeout_sec
-            while not predicate():
-                left = end - time.monotonic()
-                if left <= 0 or not self.ok():
-                    return bool(predicate())
-                self.spin_once(min(left, 0.01))
-            return True
+
+            from rclpy.duration import Duration
+            end, ok = time.monotonic() + timeout_sec, True
+            for pub in self._own_pubs:
+                left = max(0.0, end - time.monotonic())
+                ok = pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))) and ok
+            return ok
 
         def destroy(self) -> None:
             if self._destroyed:

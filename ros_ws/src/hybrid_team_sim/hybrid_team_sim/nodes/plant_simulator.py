@@ -23,7 +23,7 @@ from hybrid_team_control.runtime.messages import T_CLOCK, Factory, vec
 from hybrid_team_control.runtime.node_set import PARAMETERS
 from hybrid_team_control.runtime.scenario import ScenarioError, node_scenario
 from hybrid_team_control.transport import qos
-from hybrid_team_control.transport.node import create_node, shutdown, split_ros_args
+from hybrid_team_control.transport.node import node_for_main, shutdown, split_ros_args
 
 from ..plant import TORQUE_SIZE, PlantSimulator
 
@@ -236,11 +236,8 @@ def main(argv=None) -> int:
     ap.add_argument("--summary", help="write the run summary JSON here")
     argv = sys.argv[1:] if argv is None else list(argv)
     args = ap.parse_args(split_ros_args(argv)[0])
-    try:
-        node = create_node("plant_simulator", parameters=PARAMETERS["plant_simulator"],
-                           args=["plant_simulator", *argv])
-    except ValueError as exc:                      # e.g. a wrong-typed -p override
-        print(f"plant_simulator: error: {exc}", file=sys.stderr)
+    node = node_for_main("plant_simulator", PARAMETERS["plant_simulator"], argv)
+    if node is None:
         return 2
     try:
         sc = node_scenario(node, args.scenario, check_gain_files=False)
@@ -316,7 +313,8 @@ def _run(node, sc, sim, host, args) -> int:
         with open(args.summary, "w") as fh:
             json.dump(summary, fh, indent=1)
     print("SUMMARY " + json.dumps(summary), flush=True)
-    node.spin_once(0.2)                        # let reliable writers flush
+    if node.ok() and not node.wait_for_acks(2.0):   # the final states reach every reader
+        node.get_logger().warning("not every reader acknowledged the final samples within 2 s")
     return 0 if summary["completed"] else 5
 
 

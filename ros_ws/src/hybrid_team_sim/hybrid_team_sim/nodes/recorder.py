@@ -182,6 +182,7 @@ def run_recorder(output, topics=None, agents=None, scenario=None, scenario_yaml=
             if not ready and all(sub.matched_count() >= 1 for sub in subs):
                 ready = True                  # every topic has a publisher: the launcher may start
                 print("READY recorder", flush=True)
+        _drain(node)
     except KeyboardInterrupt:          # rclpy's SIGINT: a normal stop, the file is closed below
         pass
     except Exception as exc:          # noqa: BLE001 - reported, file closed, non-zero exit
@@ -201,6 +202,23 @@ def run_recorder(output, topics=None, agents=None, scenario=None, scenario_yaml=
     summary["signal"] = flag.signal
     _print_summary(summary, log)
     return summary
+
+
+DRAIN_QUIET_S, DRAIN_MAX_S = 0.2, 5.0
+
+
+def _drain(node) -> int:
+    """After the stop: take what is already queued in the readers (the last steps' messages of a
+    run that just ended) until nothing has arrived for DRAIN_QUIET_S, at most DRAIN_MAX_S, so that
+    a stop does not drop them. The recorder's SIGINT/SIGTERM handler is its own (`_StopFlag`), so an
+    rclpy context is still up here. Returns the callbacks run."""
+    ran, end = 0, time.monotonic() + DRAIN_MAX_S
+    while time.monotonic() < end:
+        n = node.spin_once(DRAIN_QUIET_S)
+        if not n:
+            break
+        ran += n
+    return ran
 
 
 def _print_summary(s: dict, log):

@@ -112,15 +112,16 @@ def guess_label(run) -> str | None:
 
 # ----------------------------------------------------------------------------- gains
 def find_gains_dir(path) -> Path | None:
-    """`path` if it exists, else the same relative path under an ancestor of this package (the repo
-    checkout an editable install runs from)."""
+    """`path` if it exists, else the same relative path under the data roots (the checkout when
+    running from it, then the installed share/hybrid_team_control: `resources.data_roots`)."""
     p = Path(path)
     if p.is_dir():
         return p
     if not p.is_absolute():
-        for anc in Path(__file__).resolve().parents:
-            if (anc / p).is_dir():
-                return anc / p
+        from hybrid_team_control import resources
+        for root in resources.data_roots():
+            if (root / p).is_dir():
+                return root / p
     return None
 
 
