@@ -190,4 +190,6 @@ def test_free_running_real_time_mode(tmp_path):
     s = out["summary"]
     assert s["completed"] and s["mode"] == "realtime"
     assert 0.5 < s["real_time_factor"] <= 1.02                 # paced by the wall clock
-    assert isinstance(sum(s["misses"].values()), int)           # deadline misses are counted
+    # deadline misses are counted per agent, for every agent, within the steps run
+    assert set(s["misses"]) == {a.agent_id for a in load_scenario(scen).agents}
+    assert all(type(v) is int and 0 <= v <= s["steps"] for v in s["misses"].values()), s["misses"]

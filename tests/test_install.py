@@ -241,16 +241,27 @@ def _launch(installed, scenario: Path, bag: Path, backend: str, duration: float 
 
 
 def _read_bag(bag: Path) -> tuple:
-    """({topic: message count}, {topic: type}, first /team1/leader/state message, the recorded
-    scenario)."""
+    """({per-agent topic: message count}, {topic: type}, first team1/leader state, the recorded
+    scenario). A per-team array (processes.topics: per_team) counts for each element's per-agent
+    topic, `/<agent_id>/state` or `/<agent_id>/command`."""
     from mcap.reader import make_reader
     from rosbags.highlevel import AnyReader
     counts, first = {}, None
+    leaf = {"states": ("states", "state"), "commands": ("commands", "command")}
     with AnyReader([bag]) as reader:
         types = {c.topic: c.msgtype for c in reader.connections}
         for conn, _, raw in reader.messages():
             counts[conn.topic] = counts.get(conn.topic, 0) + 1
-            if first is None and conn.topic == "/team1/leader/state":
+            kind = conn.topic.rsplit("/", 1)[-1]
+            if conn.msgtype.endswith("Array") and kind in leaf:
+                field, per_agent = leaf[kind]
+                for el in getattr(reader.deserialize(raw, conn.msgtype), field):
+                    key = f"/{el.agent_id}/{per_agent}"
+                    counts[key] = counts.get(key, 0) + 1
+                    types.setdefault(key, conn.msgtype[:-len("Array")])
+                    if first is None and key == "/team1/leader/state":
+                        first = el
+            elif first is None and conn.topic == "/team1/leader/state":
                 first = reader.deserialize(raw, conn.msgtype)
     with open(bag, "rb") as f:
         meta = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}

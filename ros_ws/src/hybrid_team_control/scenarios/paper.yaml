@@ -27,7 +27,7 @@ coupling:
 initial_error:
   leader: [0.3, -0.3, 0.1, 0.1, 0.0, 0.0]     # trailer x, y, phi_1, phi_0, v, dphi_0
   follower: [0.2, -0.2, 0.05]                 # x_R, y_R, phi_R
-processes: {agents_per_process: 7, simulators: single}   # one controller process per team (composition; N25)
+processes: {agents_per_process: 7, simulators: single, topics: per_team}   # one controller process per team (composition; N25); one array message per team and step (N27, N32)
 gait: {position_gain: 0.5}   # followers walk at xdot_d - 0.5 (X_R - X_d) (N29; 0: the gait of N22)
 formation:
   leader_path:
