@@ -4,8 +4,9 @@ processes over DDS, without ROS 2 — the same set the ROS 2 launch file builds 
 Order: the plant simulator (waits for a go), recorder, leader_reference and the agent controllers
 (`processes.agents_per_process` per process); every node prints READY once its endpoints are
 matched; only then the simulator gets 'start' (no start-up race). A node that dies is reported
-(the lock-step simulator holds its last command and counts misses); at the end, or on Ctrl-C,
-every process is stopped with SIGINT, then SIGKILL after a grace period.
+(the lock-step simulator holds its last command and counts misses); at the end, or on SIGINT,
+SIGTERM or SIGHUP to the launcher, every process is stopped with SIGINT (the recorder closes its
+MCAP), then SIGKILL after a grace period.
 """
 from __future__ import annotations
 
@@ -25,6 +26,7 @@ from hybrid_team_control.runtime.node_set import node_set
 from hybrid_team_control.runtime.scenario import Scenario, ScenarioError, load_scenario
 
 PY = sys.executable
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
 @dataclass
@@ -168,8 +170,11 @@ class Launch:
         sims = [p for p in self.procs if p.name.startswith("plant_simulator")]
         interrupted = {"flag": False}
         main_thread = threading.current_thread() is threading.main_thread()
-        prev = (signal.signal(signal.SIGINT, lambda *_: interrupted.__setitem__("flag", True))
-                if main_thread else None)         # Ctrl-C handling needs the main thread
+        # SIGINT (Ctrl-C), SIGTERM (timeout, systemd, docker stop, CI runners) and SIGHUP (a closed
+        # terminal) all stop the node set the same way: every node gets SIGINT, the recorder
+        # closes its file (handlers need the main thread)
+        prev = ({sig: signal.signal(sig, lambda *_: interrupted.__setitem__("flag", True)) for sig in STOP_SIGNALS}
+                if main_thread else None)
         try:
             t0 = time.monotonic()
             for p in self.procs:
@@ -200,7 +205,8 @@ class Launch:
         finally:
             self.stop()
             if main_thread:
-                signal.signal(signal.SIGINT, prev)
+                for sig, handler in prev.items():
+                    signal.signal(sig, handler)
         return {"summary": self.summary, "died": self.died, "interrupted": interrupted["flag"],
                 "exit_codes": {p.name: p.popen.returncode for p in self.procs if p.popen}}
 
