@@ -1,5 +1,8 @@
 """The scenario YAML (one source of truth for the launch file and `hybrid-team launch`): what it
 builds, and every error refused before anything starts, naming the file and the key."""
+import re
+from pathlib import Path
+
 import numpy as np
 import pytest
 import yaml
@@ -129,3 +132,64 @@ def test_the_gait_section_sets_the_followers_gait(tmp_path):
         load_scenario(_write(tmp_path, lambda c: (c.update(gait={"position_gain": 5.0}), c["gains"].update(kind="h2")),
                              gains_dir=committed))
     load_scenario(_write(tmp_path, lambda c: c.update(gait={"position_gain": 2.0}), gains_dir=committed))   # H-inf holds
+
+
+def test_random_mutations_of_the_paper_scenario_are_loaded_or_refused_never_crash():
+    """300 random leaf mutations of paper.yaml (lists, mappings, strings, inf, nan, +-1e308, None,
+    booleans, keyframe lists where a number belongs): each loads, or is refused with a
+    ScenarioError; no other exception, no numpy overflow warning (issue 16)."""
+    import copy
+    import random
+    import warnings
+
+    import yaml
+
+    from hybrid_team_control.runtime.scenario import ScenarioError, load_scenario
+    paper = Path("ros_ws/src/hybrid_team_control/scenarios/paper.yaml")
+    base = yaml.safe_load(paper.read_text())
+    junk = [[1, 2], {"a": 1}, "text", float("inf"), float("nan"), 1e308, -1e308, -1, 0, None, True, [],
+            1e300, [[0, [1, 2]], [float("inf"), [0, 0]]]]
+
+    def leaves(d, path=()):
+        if isinstance(d, dict):
+            for k, v in d.items():
+                yield from leaves(v, path + (k,))
+        elif isinstance(d, list):
+            for i, v in enumerate(d):
+                yield from leaves(v, path + (i,))
+        else:
+            yield path
+    paths, rng, refused = list(leaves(base)), random.Random(16), 0
+    for _ in range(300):
+        cfg = copy.deepcopy(base)
+        p = rng.choice(paths)
+        node = cfg
+        for k in p[:-1]:
+            node = node[k]
+        node[p[-1]] = rng.choice(junk)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            try:
+                load_scenario(paper, check_gain_files=False, text=yaml.safe_dump(cfg))
+            except ScenarioError:
+                refused += 1
+    assert refused > 150                   # most mutations are wrong, and said so
+
+
+@pytest.mark.parametrize("key, value, named", [
+    (("formation", "offset_transition_time"), 1e308, "formation.offset_transition_time"),
+    (("disturbance", "steps", 0, "end"), {"a": 1}, "disturbance.steps[0].end"),
+    (("formation", "leader_path", "amplitude"), 1e300, "formation.leader_path.amplitude"),
+])
+def test_absurd_or_mistyped_values_are_refused_with_their_key(key, value, named):
+    import yaml
+
+    from hybrid_team_control.runtime.scenario import ScenarioError, load_scenario
+    paper = Path("ros_ws/src/hybrid_team_control/scenarios/paper.yaml")
+    cfg = yaml.safe_load(paper.read_text())
+    node = cfg
+    for k in key[:-1]:
+        node = node[k]
+    node[key[-1]] = value
+    with pytest.raises(ScenarioError, match=re.escape(named)):
+        load_scenario(paper, check_gain_files=False, text=yaml.safe_dump(cfg))

@@ -195,6 +195,31 @@ def _vector(where: str, value, size: int) -> list:
     return a.tolist()
 
 
+# |x| above this in a scenario (metres, seconds, gains, variances) is a typo, not a plan: refused
+# before it overflows anything downstream (a 1e308 offset, an infinite keyframe time)
+NUMBER_LIMIT = 1.0e6
+_UNBOUNDED_KEYS = {"seed", "seed_offset", "chunk_size"}
+
+
+def _check_numbers(node, where: str, key: str = "") -> None:
+    """Every number of the scenario is finite and within +-NUMBER_LIMIT (but seeds and sizes)."""
+    if isinstance(node, dict):
+        for k, v in node.items():
+            _check_numbers(v, f"{where}{'.' if key else ': '}{k}", str(k))
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            _check_numbers(v, f"{where}[{i}]", key)
+    elif isinstance(node, (int, float)) and not isinstance(node, bool) and key not in _UNBOUNDED_KEYS:
+        if not math.isfinite(node) or abs(node) > NUMBER_LIMIT:
+            raise ScenarioError(f"{where}: {node!r} is out of range (finite, |x| <= {NUMBER_LIMIT:g})")
+
+
+def _number(where: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ScenarioError(f"{where}: expected a finite number, got {value!r}")
+    return float(value)
+
+
 def _resolve_roots(base: Path) -> list:
     """Where a relative path of the scenario file `base` is looked for, in order: the scenario's
     folder, the working directory, then (`resources.data_roots`) the source checkout when running
@@ -231,6 +256,7 @@ def _build(path: Path, text: str, cfg: dict) -> Scenario:
         raise ScenarioError(f"{w}: version: expected {FORMAT_VERSION}, got {cfg['version']!r}")
     try:
         cfg = _merge_defaults(cfg, w)
+        _check_numbers(cfg, w)
         positive_scalar(f"{w}: duration", cfg["duration"])
         rates = cfg["rates"]
         rate = positive_scalar(f"{w}: rates.control", rates["control"])
@@ -263,11 +289,10 @@ def _build(path: Path, text: str, cfg: dict) -> Scenario:
         for k, st in enumerate(dist["steps"]):
             sw = f"{w}: disturbance.steps[{k}]"
             require_keys(st, ["start", "end", "value"], sw)
-            a, b = float(st["start"]), float(st["end"])
-            if not (math.isfinite(a) and math.isfinite(b) and b > a >= 0):
+            a, b = _number(f"{sw}.start", st["start"]), _number(f"{sw}.end", st["end"])
+            if not b > a >= 0:
                 raise ScenarioError(f"{sw}: expected 0 <= start < end, got {a}, {b}")
-            if not math.isfinite(float(st["value"])):
-                raise ScenarioError(f"{sw}.value: expected a finite number")
+            _number(f"{sw}.value", st["value"])
         positive_scalar(f"{w}: coupling.gain", cfg["coupling"]["gain"], allow_zero=True)
         ie = cfg["initial_error"]
         ie["leader"] = _vector(f"{w}: initial_error.leader", ie["leader"], 6)
@@ -300,6 +325,10 @@ def _build(path: Path, text: str, cfg: dict) -> Scenario:
         raise
     except ValueError as exc:
         raise ScenarioError(str(exc)) from None
+    except (TypeError, OverflowError, KeyError, IndexError, AttributeError) as exc:
+        # a value of the wrong kind that no check above names (a list where a number belongs):
+        # refused as malformed, never a traceback
+        raise ScenarioError(f"{w}: malformed value ({type(exc).__name__}: {exc})") from None
     cfg["gains"]["dir"] = str(_resolve(path, cfg["gains"]["dir"]))
     gdir = Path(cfg["gains"]["dir"])
     agents = []
