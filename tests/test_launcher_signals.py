@@ -56,7 +56,10 @@ def test_a_signal_to_the_launcher_stops_every_node_and_closes_the_recording(tmp_
             os.killpg(launcher.pid, signal.SIGKILL)
             launcher.wait()
     text = "".join(lines)
-    assert "interrupted; stopping all nodes" in text, text[-3000:]
+    name = signal.Signals(sig).name
+    assert f"interrupted ({name}); stopping all nodes" in text, text[-3000:]
+    assert launcher.returncode == 128 + sig                 # non-zero, the shell's convention
+    assert f"hybrid-team launch: stopped by {name} at step" in text
     deadline = time.monotonic() + 10
     while _node_pids(str(tmp_path)) and time.monotonic() < deadline:
         time.sleep(0.2)

@@ -13,7 +13,6 @@ from __future__ import annotations
 import functools
 import json
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -168,12 +167,15 @@ class Launch:
 
     def run(self, ready_timeout: float = 120.0) -> dict:
         sims = [p for p in self.procs if p.name.startswith("plant_simulator")]
-        interrupted = {"flag": False}
+        interrupted = {"flag": False, "signal": None}
+
+        def on_stop(signum, _frame):
+            interrupted.update(flag=True, signal=signal.Signals(signum).name)
         main_thread = threading.current_thread() is threading.main_thread()
         # SIGINT (Ctrl-C), SIGTERM (timeout, systemd, docker stop, CI runners) and SIGHUP (a closed
         # terminal) all stop the node set the same way: every node gets SIGINT, the recorder
         # closes its file (handlers need the main thread)
-        prev = ({sig: signal.signal(sig, lambda *_: interrupted.__setitem__("flag", True)) for sig in STOP_SIGNALS}
+        prev = ({sig: signal.signal(sig, on_stop) for sig in STOP_SIGNALS}
                 if main_thread else None)
         try:
             t0 = time.monotonic()
@@ -183,7 +185,8 @@ class Launch:
             while not all(p.ready.is_set() for p in self.procs):
                 self._check_deaths()
                 if self.died or interrupted["flag"]:
-                    raise RuntimeError("a node died before the start" if self.died else "interrupted")
+                    raise RuntimeError("a node died before the start" if self.died
+                                       else f"stopped by {interrupted['signal']} before the start")
                 if time.monotonic() - t0 > ready_timeout:
                     late = [p.name for p in self.procs if not p.ready.is_set()]
                     raise RuntimeError(f"nodes not matched after {ready_timeout:.0f} s: {', '.join(late)}")
@@ -194,7 +197,7 @@ class Launch:
                 p.popen.stdin.flush()
             while any(p.popen.poll() is None for p in sims):
                 if interrupted["flag"]:
-                    self.log("launch: interrupted; stopping all nodes")
+                    self.log(f"launch: interrupted ({interrupted['signal']}); stopping all nodes")
                     break
                 self._check_deaths()
                 time.sleep(0.05)
@@ -208,6 +211,7 @@ class Launch:
                 for sig, handler in prev.items():
                     signal.signal(sig, handler)
         return {"summary": self.summary, "died": self.died, "interrupted": interrupted["flag"],
+                "signal": interrupted["signal"],
                 "exit_codes": {p.name: p.popen.returncode for p in self.procs if p.popen}}
 
 
@@ -297,4 +301,8 @@ def main(argv=None) -> int:
     print(f"launch: done: {s.get('steps', 0)} steps, real-time factor {s.get('real_time_factor', 0):.2f}, "
           f"misses {sum((s.get('misses') or {}).values())}, died {res['died'] or 'none'}"
           + (f"; recorded {res['record']}" if res["record"] else ""))
+    if res.get("signal"):
+        print(f"hybrid-team launch: stopped by {res['signal']} at step {s.get('steps', 0)}; every node stopped"
+              + (f", {res['record']} closed" if res["record"] else ""), file=sys.stderr)
+        return 128 + int(getattr(signal, res["signal"]))
     return 0 if s.get("completed") and not res["died"] else 1
