@@ -370,7 +370,8 @@ class _Sub:
 
 class _Node:
     """Delivers raw CDR to the recorder's subscriptions: every topic gets a publisher (READY),
-    then one message per topic per spin, then stops."""
+    then one message per topic per spin for `rounds` spins, then nothing (spin_once returns the
+    callbacks run, as the nodes' does)."""
 
     def __init__(self, payload: dict, rounds: int):
         self.subs, self.payload, self.rounds, self.spins = {}, payload, rounds, 0
@@ -386,11 +387,14 @@ class _Node:
         if self.spins == 1:
             for s in self.subs.values():
                 s.matched = 1
-            return
+            return 0
+        if self.spins - 1 > self.rounds:      # all delivered: nothing more arrives (the drain ends)
+            return 0
         for topic, make in self.payload.items():
             self.subs[topic].cb(make(self.spins - 2))
         if self.spins - 1 >= self.rounds:
             self.done.set()
+        return len(self.payload)
 
     def destroy(self):
         pass
