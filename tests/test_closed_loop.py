@@ -54,6 +54,8 @@ def test_every_agent_commanded_every_step_without_timeouts(small_run):
     s = res["summary"]
     assert s["completed"] and res["died"] == [] and not s["failed"]
     assert sum(s["misses"].values()) == 0                     # no step timed out
+    # every sample the nodes published is in the file (their PUBLISHED counts vs the recorder's)
+    assert res["recording"]["complete"], (res["recording"], res["output_tails"].get("recorder"))
     n = s["steps"]
     agents = [t.split("/")[1] + "/" + t.split("/")[2] for t in msgs if t.endswith("/command")]
     assert len(agents) == 6

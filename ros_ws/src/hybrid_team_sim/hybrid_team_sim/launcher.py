@@ -91,6 +91,8 @@ class Launch:
         self.log = log
         self.echo_prefixes = echo_prefixes
         self.summaries = {}            # simulator process -> its SUMMARY
+        self.published = {}            # process -> {topic: samples written} (its PUBLISHED line)
+        self.recorded = None           # the recorder's {topic: samples received} (RECORDED line)
         self.died = []
 
     @property
@@ -124,6 +126,16 @@ class Launch:
                     self.summaries[p.name] = json.loads(line[8:])
                 except ValueError:
                     pass
+            elif line.startswith(("PUBLISHED ", "RECORDED ")):
+                key, _, text = line.partition(" ")
+                try:
+                    counts = json.loads(text)
+                except ValueError:
+                    continue
+                if key == "RECORDED":
+                    self.recorded = counts
+                else:
+                    self.published[p.name] = counts
             elif any(p.name.startswith(x) for x in self.echo_prefixes) or is_err and "Traceback" in line:
                 self.log(f"[{p.name}] {line}")
         stream.close()
@@ -149,21 +161,46 @@ class Launch:
                 self.log(f"launch: node {p.name} died (exit {p.popen.returncode})" + (f":\n    {tail}" if tail else ""))
 
     def stop(self, grace: float = 5.0):
+        """SIGINT to every node, the recorder last: the publishers first flush what they still
+        have and wait for its acknowledgement, then the recorder drains and closes its file.
+        A node still running `grace` s after its SIGINT is killed (and that is logged)."""
         alive = [p for p in self.procs if p.popen and p.popen.poll() is None]
-        for p in alive:
-            p.expected_exit = True
-            try:
-                os.killpg(p.popen.pid, signal.SIGINT)
-            except ProcessLookupError:
-                pass
-        t_end = time.monotonic() + grace
-        for p in alive:
-            try:
-                p.popen.wait(max(0.1, t_end - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                self.log(f"launch: {p.name} did not stop on SIGINT; killing")
-                os.killpg(p.popen.pid, signal.SIGKILL)
-                p.popen.wait()
+        recorders = [p for p in alive if p.name == "recorder"]
+        for group in ([p for p in alive if p not in recorders], recorders):
+            for p in group:
+                p.expected_exit = True
+                try:
+                    os.killpg(p.popen.pid, signal.SIGINT)
+                except ProcessLookupError:
+                    pass
+            t_end = time.monotonic() + grace
+            for p in group:
+                try:
+                    p.popen.wait(max(0.1, t_end - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    self.log(f"launch: {p.name} did not stop on SIGINT; killing")
+                    os.killpg(p.popen.pid, signal.SIGKILL)
+                    p.popen.wait()
+        time.sleep(0.05)                  # the output readers take the processes' last lines
+
+    def recording_check(self) -> dict | None:
+        """Samples published by the node set vs received by the recorder, per recorded topic
+        (None without a recorder). `missing`: topic -> samples published but not received;
+        `unverified`: nodes that exited without reporting their counts (killed, crashed), whose
+        topics cannot be checked; `complete`: nothing missing and nothing unverified."""
+        if not any(p.name == "recorder" for p in self.procs):
+            return None
+        silent = [p.name for p in self.procs if p.name != "recorder" and p.name not in self.published]
+        if self.recorded is None:
+            return {"complete": False, "missing": {}, "unverified": silent,
+                    "error": "the recorder reported no counts (killed or failed)"}
+        published = {}
+        for counts in self.published.values():
+            for topic, n in counts.items():
+                published[topic] = published.get(topic, 0) + int(n)
+        missing = {t: published[t] - n for t, n in sorted(self.recorded.items())
+                   if t in published and published[t] > n}
+        return {"complete": not missing and not silent, "missing": missing, "unverified": silent}
 
     def run(self, ready_timeout: float = 120.0) -> dict:
         sims = [p for p in self.procs if p.name.startswith("plant_simulator")]
@@ -210,9 +247,16 @@ class Launch:
             if main_thread:
                 for sig, handler in prev.items():
                     signal.signal(sig, handler)
+        rec = self.recording_check()
+        if rec is not None and rec["missing"]:
+            lost = ", ".join(f"{t} {n}" for t, n in rec["missing"].items())
+            self.log(f"launch: WARNING: the recording lacks samples the nodes published: {lost}")
+        elif rec is not None and rec.get("error"):
+            self.log(f"launch: WARNING: recording not verified: {rec['error']}")
         return {"summary": self.summary, "died": self.died, "interrupted": interrupted["flag"],
-                "signal": interrupted["signal"],
-                "exit_codes": {p.name: p.popen.returncode for p in self.procs if p.popen}}
+                "signal": interrupted["signal"], "recording": rec,
+                "exit_codes": {p.name: p.popen.returncode for p in self.procs if p.popen},
+                "output_tails": {p.name: list(p.lines[-30:]) for p in self.procs}}
 
 
 def launch(scenario_file, record=None, gain_kind=None, duration=None, out_dir=None, domain_id=None,

@@ -19,7 +19,7 @@ from ..runtime.messages import REFERENCE_QOS, T_REF, Factory, finite_time, vec
 from ..runtime.node_set import PARAMETERS
 from ..runtime.scenario import ScenarioError, node_scenario
 from ..transport import qos
-from ..transport.node import node_for_main, shutdown, split_ros_args
+from ..transport.node import node_for_main, report_published, shutdown, split_ros_args
 
 
 class ControllerHost:
@@ -180,6 +180,7 @@ def main(argv=None) -> int:
         host.flush_diagnostics()
         dropped = {a: c.dropped for a, c in host.ctrl.items()}
         node.get_logger().info(f"{','.join(ids)}: stopped; dropped inputs {dropped}")
+        report_published(node, 1.0)        # the last diagnostics reach the recorder; counts
         node.destroy()
         shutdown()
     return 0

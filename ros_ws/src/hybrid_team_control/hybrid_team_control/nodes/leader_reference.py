@@ -12,7 +12,7 @@ from ..runtime.messages import REFERENCE_QOS, T_CLOCK, T_REF, Factory, stamp_sec
 from ..runtime.node_set import PARAMETERS
 from ..runtime.scenario import ScenarioError, node_scenario
 from ..transport import qos
-from ..transport.node import node_for_main, shutdown, split_ros_args
+from ..transport.node import node_for_main, report_published, shutdown, split_ros_args
 
 
 def main(argv=None) -> int:
@@ -58,6 +58,7 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:          # rclpy's SIGINT outside spin_once: a normal stop
         pass
     finally:
+        report_published(node, 1.0)
         node.destroy()
         shutdown()
     return 0

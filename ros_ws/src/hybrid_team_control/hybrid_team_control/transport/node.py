@@ -15,6 +15,7 @@ context's); `shutdown()` at the end of a process. The rclpy backend is transport
 from __future__ import annotations
 
 import ctypes as ct
+import json
 import math
 import os
 import re
@@ -266,6 +267,23 @@ def node_for_main(executable: str, parameters: dict, argv: list):
         return None
 
 
+def report_published(node, ack_timeout: float = 2.0) -> bool:
+    """What a node does before it exits: wait (at most `ack_timeout` s) until every matched reader
+    acknowledged what its publishers wrote, then print one stdout line `PUBLISHED {topic: count}`
+    (the samples it wrote per topic), which the launcher compares with what the recorder received
+    so that no loss is silent. Returns whether every reader acknowledged."""
+    try:
+        acked = bool(node.wait_for_acks(ack_timeout))
+    except Exception:                 # noqa: BLE001 - e.g. an rclpy context already shut down
+        acked = False
+    try:
+        counts = node.published_counts()
+    except AttributeError:            # a node type without counts (a test stand-in)
+        return acked
+    print("PUBLISHED " + json.dumps(counts, sort_keys=True), flush=True)
+    return acked
+
+
 def shutdown() -> None:
     """End of the process's ROS side: rclpy.try_shutdown() where rclpy was used (idempotent)."""
     from .rclpy_backend import shutdown as rclpy_shutdown
@@ -394,12 +412,14 @@ class DdsPublisher:
         dds_topic = node._domain.topic(msg_defs.dds_topic_name(topic), self.msg_type)
         self._writer = DataWriter(node._domain.participant, dds_topic, qos_mod.to_dds(qos))
         encode, ref = self.codec.encode, self._writer._ref
+        self.published = 0                        # samples written (the launcher's loss check)
 
         def publish(msg, timestamp: int | None = None) -> None:
             data = encode(msg, True)
             ret = ddspy_write(ref, data) if timestamp is None else ddspy_write_ts(ref, data, timestamp)
             if ret < 0:
                 raise DDSException(ret, f"Occurred while writing a sample on {topic}")
+            self.published += 1
         self.publish = publish
 
     def matched_count(self) -> int:
@@ -564,6 +584,13 @@ class DdsNode:
         pub = DdsPublisher(self, _type_name(type_name), self.resolve_topic(topic), qos)
         self._pubs.append(pub)
         return pub
+
+    def published_counts(self) -> dict:
+        """Topic (fully qualified) -> samples this node's publishers wrote."""
+        out = {}
+        for p in self._pubs:
+            out[p.topic] = out.get(p.topic, 0) + p.published
+        return out
 
     def create_subscription(self, type_name, topic: str, callback, qos=qos_mod.STATE, raw: bool = False) -> DdsSubscription:
         sub = DdsSubscription(self, _type_name(type_name), self.resolve_topic(topic), callback, qos, raw)

@@ -48,9 +48,11 @@ class RclpyPublisher:
     def __init__(self, pub, type_name: str):
         self._pub, self.type_name, self.topic = pub, type_name, pub.topic_name
         encode, rosidl_cls, publish = cdr.codec(type_name).encode, pub.msg_type, pub.publish
+        self.published = 0                        # samples written (the launcher's loss check)
 
         def publish_msg(msg, timestamp: int | None = None) -> None:
             publish(msg if isinstance(msg, (bytes, rosidl_cls)) else encode(msg, True))
+            self.published += 1
         self.publish = publish_msg
 
     def matched_count(self) -> int:
@@ -125,6 +127,7 @@ def node_class():
             self.domain_id = self.context.get_domain_id()
             self._ran = 0
             self._own_pubs = []
+            self._wrappers = []           # RclpyPublisher (their publish counts)
             self._destroyed = self._interrupted = False
             self._typed = {}
             for pname, default in (parameters or {}).items():
@@ -184,7 +187,16 @@ def node_class():
             name = _type_name(msg_type)
             pub = super().create_publisher(idl.rosidl_message_type(name), topic, q, **kwargs)
             self._own_pubs.append(pub)
-            return RclpyPublisher(pub, name)
+            wrapper = RclpyPublisher(pub, name)
+            self._wrappers.append(wrapper)
+            return wrapper
+
+        def published_counts(self) -> dict:
+            """Topic (fully qualified) -> samples this node's publishers wrote."""
+            out = {}
+            for w in self._wrappers:
+                out[w.topic] = out.get(w.topic, 0) + w.published
+            return out
 
         def create_subscription(self, msg_type, topic: str, callback, qos_profile=qos_mod.STATE,
                                 raw: bool = False, **kwargs):

@@ -23,7 +23,7 @@ from hybrid_team_control.runtime.messages import T_CLOCK, Factory, vec
 from hybrid_team_control.runtime.node_set import PARAMETERS
 from hybrid_team_control.runtime.scenario import ScenarioError, node_scenario
 from hybrid_team_control.transport import qos
-from hybrid_team_control.transport.node import node_for_main, shutdown, split_ros_args
+from hybrid_team_control.transport.node import node_for_main, report_published, shutdown, split_ros_args
 
 from ..plant import TORQUE_SIZE, PlantSimulator
 
@@ -257,6 +257,9 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:          # rclpy's SIGINT outside spin_once: stopped
         return 130
     finally:
+        running = node.ok()
+        if not report_published(node, 4.0) and running:    # the final states reach every reader (Fast DDS acks on its heartbeat, ~2-3 s)
+            node.get_logger().warning("not every reader acknowledged the final samples within 4 s")
         node.destroy()
         shutdown()
 
@@ -313,8 +316,6 @@ def _run(node, sc, sim, host, args) -> int:
         with open(args.summary, "w") as fh:
             json.dump(summary, fh, indent=1)
     print("SUMMARY " + json.dumps(summary), flush=True)
-    if node.ok() and not node.wait_for_acks(2.0):   # the final states reach every reader
-        node.get_logger().warning("not every reader acknowledged the final samples within 2 s")
     return 0 if summary["completed"] else 5
 
 

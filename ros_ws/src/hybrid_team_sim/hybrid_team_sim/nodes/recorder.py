@@ -16,6 +16,7 @@ summary and footer, prints per-topic counts.  Exit status 0, or 1 when writing f
 from __future__ import annotations
 
 import argparse
+import json
 import signal
 import sys
 import threading
@@ -201,6 +202,8 @@ def run_recorder(output, topics=None, agents=None, scenario=None, scenario_yaml=
     summary["error"] = None if error is None else f"{type(error).__name__}: {error}"
     summary["signal"] = flag.signal
     _print_summary(summary, log)
+    if "received" in summary:          # for the launcher's loss check (against PUBLISHED lines)
+        print("RECORDED " + json.dumps(summary["received"], sort_keys=True), flush=True)
     return summary
 
 
