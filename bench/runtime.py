@@ -83,7 +83,7 @@ def main(argv=None) -> int:
               f"{sc.cfg['processes']['simulators']}, topics {topics}, mode {mode}; load average {os.getloadavg()[0]:.1f}")
         bag = tmp / f"run_{topics}_{mode}_{backend}_{executor}.mcap"
         t0 = time.perf_counter()
-        res = launch(scen, record=str(bag), domain_id=random.randint(100, 200), localhost=True, log=lambda m: None)
+        res = launch(scen, record=str(bag), domain_id=random.randint(1, 100), localhost=True, log=lambda m: None)
         wall = time.perf_counter() - t0
         s = res["summary"]
         dist[topics, mode, label] = s

@@ -130,7 +130,7 @@ def main(argv=None) -> int:
                                                  a.teams_per_simulator), sort_keys=False))
             sc = load_scenario(f)
             win = RunWindow()
-            L = win.launch = Launch(sc, str(f), None, env=node_environment(True, random.randint(100, 200)), log=win.log)
+            L = win.launch = Launch(sc, str(f), None, env=node_environment(True, random.randint(1, 100)), log=win.log)
             cpu0, t0 = children_usage(), time.perf_counter()
             mem, stop = {}, threading.Event()
             th = threading.Thread(target=rss_sampler, args=(L, mem, stop), daemon=True)

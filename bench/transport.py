@@ -129,7 +129,7 @@ def main() -> int:
         return 0
 
     env = dict(os.environ)
-    env.setdefault("ROS_DOMAIN_ID", str(a.domain if a.domain is not None else random.randint(150, 229)))
+    env.setdefault("ROS_DOMAIN_ID", str(a.domain if a.domain is not None else random.randint(1, 100)))
     if "ROS_AUTOMATIC_DISCOVERY_RANGE" not in env:
         env.setdefault("ROS_LOCALHOST_ONLY", "1")
     os.environ.update(env)

@@ -5,18 +5,40 @@ import pytest
 
 from hybrid_team_control.transport import node as node_mod
 
-_DOMAIN_IDS = random.sample(range(100, 201), 101)
+# DDS domain ids 1-100: their RTPS ports (7400 + 250 d + ...) stay below Linux's ephemeral port
+# range (32768-60999), where an outgoing socket of anything else on the host could hold one (ids
+# 101-214 fall inside it); 0 is the default every other ROS 2 program on the host uses
+_POOL = range(1, 101)
+_DOMAIN_IDS = random.sample(_POOL, len(_POOL))
+_DRAWN = [0]
 
 
 def fresh_domain_id() -> int:
-    """A DDS domain id (100-200) that no earlier test of this session used, in random order (so
-    that two sessions on one host are unlikely to meet); the cycle starts again only after all 101.
-    Reusing one within a session can fail: a test's raw cyclonedds participant that the garbage
-    collector has not yet deleted keeps its domain alive in this process, and the domain cannot
-    then be created again with the localhost-only settings (DDS_RETCODE_PRECONDITION_NOT_MET)."""
+    """A DDS domain id (1-100) that no earlier test of this session used, in random order (so
+    that two sessions on one host are unlikely to meet); the cycle starts again only after all 100
+    (the session summary says how many were drawn). Reusing one within a session can fail: a test's
+    raw cyclonedds participant that the garbage collector has not yet deleted keeps its domain alive
+    in this process, and the domain cannot then be created again with the localhost-only settings
+    (DDS_RETCODE_PRECONDITION_NOT_MET)."""
     did = _DOMAIN_IDS.pop(0)
     _DOMAIN_IDS.append(did)
+    _DRAWN[0] += 1
     return did
+
+
+def pytest_terminal_summary(terminalreporter):
+    """How many domain ids the session drew, and node processes it left running (there should be
+    none: a leftover node on a reused domain would talk to a later test's node set)."""
+    import subprocess
+    n = _DRAWN[0]
+    terminalreporter.write_line(f"DDS domain ids drawn: {n} (pool of {len(_POOL)}"
+                                + (", some reused)" if n > len(_POOL) else ")"))
+    out = subprocess.run(["pgrep", "-af", r"hybrid_team_(control|sim)\.nodes\."], capture_output=True, text=True)
+    left = [line for line in out.stdout.splitlines() if line.strip()]
+    if left:
+        terminalreporter.write_line(f"WARNING: {len(left)} node processes still running after the session:")
+        for line in left[:20]:
+            terminalreporter.write_line("  " + line[:200])
 
 
 # the transport backends every multi-process test runs on (issue 13): the native Cyclone DDS nodes

@@ -31,7 +31,7 @@ BAG = f"/tmp/hybrid_team_launch_test_{os.getpid()}.mcap"
 
 @pytest.mark.launch_test
 def generate_test_description():
-    os.environ.setdefault("ROS_DOMAIN_ID", str(random.randint(100, 200)))
+    os.environ.setdefault("ROS_DOMAIN_ID", str(random.randint(1, 100)))
     include = IncludeLaunchDescription(PythonLaunchDescriptionSource(LAUNCH),
                                        launch_arguments={"scenario": SCENARIO, "record": BAG}.items())
     ready = RegisterEventHandler(OnProcessIO(

@@ -94,6 +94,7 @@ class Launch:
         self.published = {}            # process -> {topic: samples written} (its PUBLISHED line)
         self.recorded = None           # the recorder's {topic: samples received} (RECORDED line)
         self.died = []
+        self.stop_requested = threading.Event()    # `request_stop()`: end the run as a signal would
 
     @property
     def summary(self):
@@ -110,6 +111,7 @@ class Launch:
                 merged.update(s.get(key) or {})
             worst[key] = merged
         worst["completed"] = all(s.get("completed") for s in self.summaries.values())
+        worst["foreign_clock_publishers"] = max(s.get("foreign_clock_publishers", 0) for s in self.summaries.values())
         worst["per_simulator"] = dict(self.summaries)
         return worst
 
@@ -202,12 +204,21 @@ class Launch:
                    if t in published and published[t] > n}
         return {"complete": not missing and not silent, "missing": missing, "unverified": silent}
 
+    def request_stop(self) -> None:
+        """Stop a running `run()` from another thread, as SIGINT to the launcher would."""
+        self.stop_requested.set()
+
     def run(self, ready_timeout: float = 120.0) -> dict:
         sims = [p for p in self.procs if p.name.startswith("plant_simulator")]
         interrupted = {"flag": False, "signal": None}
 
         def on_stop(signum, _frame):
             interrupted.update(flag=True, signal=signal.Signals(signum).name)
+
+        def stopping() -> bool:
+            if self.stop_requested.is_set() and not interrupted["flag"]:
+                interrupted.update(flag=True, signal="request_stop")
+            return interrupted["flag"]
         main_thread = threading.current_thread() is threading.main_thread()
         # SIGINT (Ctrl-C), SIGTERM (timeout, systemd, docker stop, CI runners) and SIGHUP (a closed
         # terminal) all stop the node set the same way: every node gets SIGINT, the recorder
@@ -221,7 +232,7 @@ class Launch:
             self.log(f"launch: {len(self.procs)} processes started; waiting for every node's endpoints to match ...")
             while not all(p.ready.is_set() for p in self.procs):
                 self._check_deaths()
-                if self.died or interrupted["flag"]:
+                if self.died or stopping():
                     raise RuntimeError("a node died before the start" if self.died
                                        else f"stopped by {interrupted['signal']} before the start")
                 if time.monotonic() - t0 > ready_timeout:
@@ -233,7 +244,7 @@ class Launch:
                 p.popen.stdin.write("start\n")
                 p.popen.stdin.flush()
             while any(p.popen.poll() is None for p in sims):
-                if interrupted["flag"]:
+                if stopping():
                     self.log(f"launch: interrupted ({interrupted['signal']}); stopping all nodes")
                     break
                 self._check_deaths()
@@ -248,6 +259,10 @@ class Launch:
                 for sig, handler in prev.items():
                     signal.signal(sig, handler)
         rec = self.recording_check()
+        foreign = (self.summary or {}).get("foreign_clock_publishers")
+        if foreign:
+            self.log(f"launch: WARNING: {foreign} /clock publisher(s) of another node set appeared on this "
+                     f"ROS domain during the run; its messages may have mixed with this run's (N35)")
         if rec is not None and rec["missing"]:
             lost = ", ".join(f"{t} {n}" for t, n in rec["missing"].items())
             self.log(f"launch: WARNING: the recording lacks samples the nodes published: {lost}")

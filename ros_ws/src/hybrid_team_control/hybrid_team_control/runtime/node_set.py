@@ -76,6 +76,11 @@ def simulator_groups(sc: Scenario) -> list:
     return [teams[s:s + n] for s in range(0, len(teams), n)]
 
 
+def simulator_count(sc: Scenario) -> int:
+    """Plant-simulator processes of the node set: the /clock publishers a run has (N35)."""
+    return len(simulator_groups(sc)) if sc.cfg["processes"]["simulators"] == "per_team" else 1
+
+
 def state_readers(sc: Scenario, record: bool) -> str:
     """--expected-readers of the simulator(s): the subscribers each state topic must have before
     the start. Per agent: its controller (+ the recorder). Per team (N27): every controller

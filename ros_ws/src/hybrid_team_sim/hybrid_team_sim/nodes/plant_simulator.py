@@ -20,7 +20,7 @@ import numpy as np
 
 from hybrid_team_control.runtime.agent_topics import Inbox, Outbox
 from hybrid_team_control.runtime.messages import T_CLOCK, Factory, vec
-from hybrid_team_control.runtime.node_set import PARAMETERS
+from hybrid_team_control.runtime.node_set import PARAMETERS, simulator_count
 from hybrid_team_control.runtime.scenario import ScenarioError, node_scenario
 from hybrid_team_control.transport import qos
 from hybrid_team_control.transport.node import node_for_main, report_published, shutdown, split_ros_args
@@ -37,6 +37,12 @@ class SimulatorHost:
         self.expected_readers = expected_readers
         self.injected_readers = injected_readers       # e.g. the launched recorder: matched before READY
         self.clock_pub = node.create_publisher(T_CLOCK, "/clock", qos.CLOCK_PUBLISHER)
+        # one node set per domain (N35): the /clock writers this probe matches are the set's own
+        # simulators; one more is another node set's simulator (or a replay) on this domain
+        self.clock_probe = node.create_subscription(T_CLOCK, "/clock", lambda data: None, qos.CLOCK, raw=True)
+        self.clock_writers_expected = simulator_count(sim.sc)
+        self.foreign_clock_writers = 0         # the most seen beyond the set's own
+        self.warned_foreign = False
         self.cmd = {}                  # agent -> (step, torque) of the current step
         self.torque_size = {a.agent_id: TORQUE_SIZE[a.role] for a in sim.agents}
         self.misses = {a.agent_id: 0 for a in sim.agents}
@@ -64,6 +70,12 @@ class SimulatorHost:
         self.ext_in = Inbox(node, "state", ext, False, qos.STATE, self.on_external) if ext else None
         self.shared_out = Outbox(node, "state", shared, False, qos.STATE) if per_team and shared else None
         self.shared_agents = [a for a in sim.agents if a.agent_id in shared]
+
+    def check_foreign_sets(self) -> int:
+        """/clock writers beyond this node set's simulators now (recorded as the maximum seen)."""
+        n = max(0, self.clock_probe.matched_count() - self.clock_writers_expected)
+        self.foreign_clock_writers = max(self.foreign_clock_writers, n)
+        return n
 
     @property
     def foreign_commands(self) -> int:
@@ -275,6 +287,14 @@ def _run(node, sc, sim, host, args) -> int:
         node.spin_once(0.05)
     if not node.ok():
         return 130
+    spin_until_quiet = time.monotonic() + 0.5            # discovery of what else is on the domain
+    while time.monotonic() < spin_until_quiet and node.ok():
+        node.spin_once(0.05)
+    if host.check_foreign_sets():
+        print(f"plant_simulator: error: another node set is running on this ROS domain: /clock has "
+              f"{host.clock_probe.matched_count()} publishers, this set has {host.clock_writers_expected} "
+              f"simulator(s); run one node set per domain (ROS_DOMAIN_ID)", file=sys.stderr)
+        return 4
     print(f"READY plant_simulator {len(sim.agents)} agents", flush=True)
     if args.wait_for_start:
         while not _wait_start_line(0.1):
@@ -287,18 +307,28 @@ def _run(node, sc, sim, host, args) -> int:
     timeout = float(ls["timeout"])
     realtime = ls["mode"] == "realtime"
     mono0 = time.monotonic()
-    while sim.k < n and node.ok():             # SIGINT / SIGTERM end the run early
-        if realtime:
-            host.run_step(timeout, wall_deadline=mono0 + (sim.k + 1) * sc.control_period)
-            lag = time.monotonic() - (mono0 + sim.k * sc.control_period)
-            if lag < 0:
-                time.sleep(-lag)
-        else:
-            host.run_step(timeout)
-        if sim.k % report_every == 0:
-            el = time.perf_counter() - wall0
-            print(f"plant_simulator: t = {sim.t:7.2f} / {sc.duration:g} s  ({100 * sim.k / n:3.0f} %, "
-                  f"real-time factor {sim.t / max(el, 1e-9):.2f}, misses {sum(host.misses.values())})", flush=True)
+    next_probe = mono0 + 0.5
+    try:
+        while sim.k < n and node.ok():             # SIGINT / SIGTERM end the run early
+            if time.monotonic() >= next_probe:
+                next_probe += 0.5
+                if host.check_foreign_sets() and not host.warned_foreign:
+                    host.warned_foreign = True
+                    node.get_logger().error("another node set's /clock publisher appeared on this ROS domain "
+                                            "during the run: its messages may mix with this run's")
+            if realtime:
+                host.run_step(timeout, wall_deadline=mono0 + (sim.k + 1) * sc.control_period)
+                lag = time.monotonic() - (mono0 + sim.k * sc.control_period)
+                if lag < 0:
+                    time.sleep(-lag)
+            else:
+                host.run_step(timeout)
+            if sim.k % report_every == 0:
+                el = time.perf_counter() - wall0
+                print(f"plant_simulator: t = {sim.t:7.2f} / {sc.duration:g} s  ({100 * sim.k / n:3.0f} %, "
+                      f"real-time factor {sim.t / max(el, 1e-9):.2f}, misses {sum(host.misses.values())})", flush=True)
+    except KeyboardInterrupt:                  # rclpy's SIGINT outside spin_once: the run
+        pass                                   # ends here and is still summarized
     host.k, host.cut = sim.k, set()
     if node.ok():
         host.publish_states()                  # the final state
@@ -306,6 +336,7 @@ def _run(node, sc, sim, host, args) -> int:
     summary = {"steps": sim.k, "t_end": sim.t, "wall_s": wall, "real_time_factor": sim.t / max(wall, 1e-9),
                "misses": host.misses, "dropped_commands": host.dropped, "link_drops": host.link_drops,
                "external_state_misses": host.ext_misses, "foreign_commands": host.foreign_commands,
+               "foreign_clock_publishers": host.foreign_clock_writers,
                "failed": sim.failed, "topics": sc.cfg["processes"]["topics"],
                "completed": sim.k >= n, "mode": ls["mode"],
                "step_phase_us": {k: 1e6 * v / max(sim.k, 1) for k, v in host.phase_s.items()},
