@@ -91,8 +91,8 @@ def main(argv=None) -> int:
     qdd_out = np.empty(12)
     h = 0.005
     # the leader's control step: error state (43) -> u = K e -> U = tau_inv + tau_fb (48)-(49)
-    from hybrid_team_control.design.error_system import LeaderErrorSystem
-    from hybrid_team_control.design.gains import PDCLaw
+    from hybrid_team_control.control.error_system import LeaderErrorSystem
+    from hybrid_team_control.control.pdc import PDCLaw
     from pathlib import Path
     les = LeaderErrorSystem(tt)
     K0 = PDCLaw(Path(__file__).resolve().parents[1] / "design/gains/leader_hinf.npz").K0

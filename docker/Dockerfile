@@ -68,7 +68,7 @@ RUN source /opt/ros/jazzy/setup.bash \
 # Compile the numba run-time kernels into the installed packages' __pycache__ (design/NOTES.md N26),
 # so that the nodes of `ros2 launch` load them instead of each compiling them at start-up.
 RUN source /opt/ros/jazzy/setup.bash && . /ws/ros_ws/install/local_setup.sh \
- && /opt/venv/bin/python -c "from hybrid_team_control.design import follower_kernels, leader_kernels; \
+ && /opt/venv/bin/python -c "from hybrid_team_control.control import follower_kernels, leader_kernels; \
 from hybrid_team_control.models import tractor_trailer_kernels; from hybrid_team_sim import plant_kernels; \
 follower_kernels.warm_up(); leader_kernels.warm_up(); tractor_trailer_kernels.warm_up(); plant_kernels.warm_up()"
 

@@ -5,7 +5,7 @@ import pytest
 import yaml
 
 from hybrid_team_control.design import pipeline as P
-from hybrid_team_control.design.error_system import FollowerErrorSystem
+from hybrid_team_control.control.error_system import FollowerErrorSystem
 from hybrid_team_control.design.lpv import numerical_jacobian
 
 TASK = list(range(9, 17))

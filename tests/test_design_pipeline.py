@@ -7,7 +7,7 @@ import pytest
 import yaml
 
 from hybrid_team_control.design import lmi, pipeline
-from hybrid_team_control.design.gains import PDCLaw, StaleGains
+from hybrid_team_control.control.pdc import PDCLaw, StaleGains
 from hybrid_team_control.models.tractor_trailer import TractorTrailer
 
 SMALL = Path(__file__).parent / "data" / "design_small.yaml"

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from hybrid_team_control.design.error_system import FollowerErrorSystem, LeaderErrorSystem, wrap_angle
+from hybrid_team_control.control.error_system import FollowerErrorSystem, LeaderErrorSystem, wrap_angle
 from hybrid_team_control.models.biped import S5, Biped
 from hybrid_team_control.models.params import load_biped, load_tractor_trailer
 from hybrid_team_control.models.tractor_trailer import TractorTrailer
@@ -173,7 +173,7 @@ def test_bad_inputs(leader, follower):
 def test_leader_compiled_control_step_equals_the_composed_step(leader):
     """design/leader_kernels.py: e_0 (43), u = K e_0 (69) and U_0 = tau_inv + tau_fb (48)-(49) in
     one call, against error_state -> K -> torque; angles far from the reference (wrapping) too."""
-    from hybrid_team_control.design.gains import PDCLaw
+    from hybrid_team_control.control.pdc import PDCLaw
     K = PDCLaw("design/gains/leader_hinf.npz").K0
     rng = np.random.default_rng(7)
     for k in range(200):

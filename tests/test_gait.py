@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from hybrid_team_control.design import pipeline
-from hybrid_team_control.design.error_system import FollowerErrorSystem
-from hybrid_team_control.design.gait import Gait, GaitParams
-from hybrid_team_control.design.reference import FormationPlan
+from hybrid_team_control.control.error_system import FollowerErrorSystem
+from hybrid_team_control.control.gait import Gait, GaitParams
+from hybrid_team_control.control.reference import FormationPlan
 from hybrid_team_control.models.biped import Biped
 from hybrid_team_control.models.params import load_biped, load_tractor_trailer
 from hybrid_team_control.runtime.controller import AgentController

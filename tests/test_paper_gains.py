@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import yaml
 
-from hybrid_team_control.design.gains import PDCLaw, StaleGains
+from hybrid_team_control.control.pdc import PDCLaw, StaleGains
 from hybrid_team_control.models.biped import Biped
 from hybrid_team_control.models.params import fingerprint, load_biped, load_tractor_trailer
 from hybrid_team_control.models.tractor_trailer import TractorTrailer
@@ -197,7 +197,7 @@ def test_follower_certificates_cover_the_gait_position_correction():
     of every vertex matrix; the stored W, Y still satisfy (76) / (78) at every vertex with the gait's
     default k_x. The check can fail: H2 with k_x = 5 does not hold."""
     from hybrid_team_control.design import pipeline as P
-    from hybrid_team_control.design.gait import GaitParams
+    from hybrid_team_control.control.gait import GaitParams
     for kind in ("hinf", "h2"):
         rep = P.verify_artifact(GAINS / f"follower_{kind}.npz")
         pc = rep["position_correction"]

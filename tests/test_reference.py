@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from hybrid_team_control.design.reference import (
+from hybrid_team_control.control.reference import (
     FormationPlan, LeaderTrajectory, OffsetSchedule, ReferenceModel, follower_layout_offset,
     leader_layout_offset, plan_detour, trailer_planar_from_leader)
 from hybrid_team_control.models.params import load_tractor_trailer

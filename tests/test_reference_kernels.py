@@ -4,8 +4,8 @@ reference layer it replaces in the loop: trailer_planar_from_leader (30), Refere
 import numpy as np
 import pytest
 
-from hybrid_team_control.design import reference_kernels as rk
-from hybrid_team_control.design.reference import ReferenceModel, trailer_planar_from_leader
+from hybrid_team_control.control import reference_kernels as rk
+from hybrid_team_control.control.reference import ReferenceModel, trailer_planar_from_leader
 
 D = 0.7      # hitch length
 

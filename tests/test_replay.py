@@ -27,9 +27,22 @@ from hybrid_team_sim.recording.mcap_writer import BagWriter  # noqa: E402
 from conftest import BACKENDS, fresh_domain_id  # noqa: E402
 
 T0 = 1_700_000_000_000_000_000
+# timing bounds on an idle machine; each is widened by the scheduling delay measured on the machine
+# around the run (`_scheduling_delay`), so that a loaded machine widens them instead of failing them
 TOL_S = 0.020
 CLOCK_TOL_S = 0.030
 RECORDER_TOL_S = 0.040        # receive times in a second Python process (its own scheduling)
+
+
+def _scheduling_delay(duration_s: float = 0.3) -> float:
+    """The 99th percentile of how late a 1 ms sleep wakes up in this process now [s]: what the
+    machine's load adds to any wall-clock timing measured here."""
+    late, end = [], time.monotonic() + duration_s
+    while time.monotonic() < end:
+        t0 = time.monotonic()
+        time.sleep(0.001)
+        late.append(time.monotonic() - t0 - 0.001)
+    return float(np.percentile(late, 99))
 LO_ONLY = '<CycloneDDS><Domain><General><Interfaces><NetworkInterface name="lo"/></Interfaces></General></Domain></CycloneDDS>'
 TOPICS = {"/team1/leader/state": "hybrid_team_msgs/msg/AgentState",
           "/team1/leader/command": "hybrid_team_msgs/msg/AgentCommand",
@@ -132,6 +145,7 @@ def test_replay_publishes_recorded_messages_at_recorded_timing(tmp_path, dds_env
     bag = tmp_path / "recorded.mcap"
     _write_recording(bag)
     recorded = [m for m in iter_messages(bag) if m[0] != "/clock"]
+    delay = _scheduling_delay()
     domain_id = int(dds_env["ROS_DOMAIN_ID"])
     sub = RawSubscriber(domain_id)
     rec_out = tmp_path / "rerecorded.mcap"
@@ -147,6 +161,7 @@ def test_replay_publishes_recorded_messages_at_recorded_timing(tmp_path, dds_env
         assert replay.returncode == 0, replay.stdout + replay.stderr
         assert "warning" not in replay.stdout, replay.stdout
         time.sleep(0.3)
+        delay = max(delay, _scheduling_delay())
     finally:
         recorder.send_signal(signal.SIGTERM)
         try:
@@ -168,7 +183,9 @@ def test_replay_publishes_recorded_messages_at_recorded_timing(tmp_path, dds_env
         want = [_plain(m) for tp, _, _, m in recorded if tp == topic]
         have = [_plain(idl.to_dict(s)) for _, tp, s in data if tp == topic]
         assert have == want, topic
-    # global order: arrival order follows log-time order wherever they are > 2 ms apart
+    slack = 3 * delay                              # the machine's load now (0 on an idle one)
+    # per topic (one writer each) the order is exact; across topics (DDS orders per writer only)
+    # wherever log times are more than twice the timing tolerance apart
     pos = {}
     for i, (_, tp, s) in enumerate(data):
         key = (tp, int(getattr(s, "step", -1)), int(s.header.stamp.nanosec), int(s.header.stamp.sec))
@@ -178,21 +195,26 @@ def test_replay_publishes_recorded_messages_at_recorded_timing(tmp_path, dds_env
     arrival = np.array([got_t for got_t, _, _ in data])
     a = np.array([arrival[pos[k]] for k, _ in keyed])
     logs = np.array([t for _, t in keyed], dtype=np.int64)
+    topics = np.array([k[0] for k, _ in keyed])
+    order = np.array([pos[k] for k, _ in keyed])           # the subscriber's receive order
     for i in range(len(logs)):
-        later = logs > logs[i] + 2_000_000
+        same = (logs > logs[i]) & (topics == topics[i])
+        assert np.all(order[same] > order[i]), f"message {i} arrived after a later one of its topic"
+        later = logs > logs[i] + 2e9 * (TOL_S + slack)
         assert np.all(a[later] > a[i]), f"message {i} arrived after a later one"
     # timing: recorded offsets within ±TOL after removing the common start offset
     offsets = (logs - logs.min()) / 1e9
     dev = (a - a.min()) - offsets
     dev -= np.median(dev)
-    assert np.max(np.abs(dev)) <= TOL_S, f"timing deviation up to {np.max(np.abs(dev)) * 1e3:.1f} ms"
+    assert np.max(np.abs(dev)) <= TOL_S + slack, \
+        f"timing deviation up to {np.max(np.abs(dev)) * 1e3:.1f} ms (scheduling delay {delay * 1e3:.1f} ms)"
     # /clock: the recorded time at each wall offset (up to a common offset)
     assert len(clocks) >= 30                       # 40 Hz over ~1.2 s
     cl = np.array([(s.clock.sec * 1_000_000_000 + s.clock.nanosec - T0) / 1e9 for _, _, s in clocks])
     assert np.all(np.diff(cl) >= 0) and cl[0] == 0.0 and cl[-1] == pytest.approx(offsets.max(), abs=0.01)
     cdev = cl - (np.array([t for t, _, _ in clocks]) - a.min())
     cdev -= np.median(cdev[1:-1])                  # first/last: published at start/end, not on a tick
-    assert np.max(np.abs(cdev[1:-1])) <= CLOCK_TOL_S
+    assert np.max(np.abs(cdev[1:-1])) <= CLOCK_TOL_S + slack
     print(f"max message timing deviation {np.max(np.abs(dev)) * 1e3:.1f} ms, "
           f"/clock {np.max(np.abs(cdev[1:-1])) * 1e3:.1f} ms")
 
@@ -209,5 +231,5 @@ def test_replay_publishes_recorded_messages_at_recorded_timing(tmp_path, dds_env
     rlogs = np.array([t for tp, _, t, _ in iter_messages(rec_out, topics=["/team1/leader/state"])])
     want = np.array([t for tp, _, t, _ in recorded if tp == "/team1/leader/state"])
     rdev = (rlogs - rlogs[0] - (want - want[0])) / 1e9
-    assert np.max(np.abs(rdev - np.median(rdev))) <= RECORDER_TOL_S
+    assert np.max(np.abs(rdev - np.median(rdev))) <= RECORDER_TOL_S + slack
     assert "written" in rec_text and "received" in rec_text

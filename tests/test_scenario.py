@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import yaml
 
-from hybrid_team_control.design.pipeline import write_artifact
+from hybrid_team_control.artifact import write_artifact
 from hybrid_team_control.models.biped import Biped
 from hybrid_team_control.models.params import load_biped, load_tractor_trailer
 from hybrid_team_control.models.tractor_trailer import TractorTrailer
@@ -24,7 +24,10 @@ def _fake_gains(d, leader_hash=None, follower_hash=None):
             write_artifact(d / f"{role}_{kind}.npz", {
                 "format_version": np.array(1), "agent_type": np.array(role), "design_kind": np.array(kind),
                 "model_hash": np.array(hashes[role]), "K": np.zeros((1, m, n)), "W": np.eye(n),
-                "Y": np.zeros((1, m, n)), "vertices_A": np.zeros((1, n, n))})
+                "Y": np.zeros((1, m, n)), "vertices_A": np.zeros((1, n, n)),
+                "config_yaml": np.array(yaml.safe_dump({
+                    "reference_rate": 10.0, "coupling": {"gain": 0.01},
+                    "agents": {role: {"coupled_agents": 2 if role == "leader" else 5, "region": []}}}))})
     return d
 
 

@@ -22,7 +22,7 @@ def run_inprocess(sc: Scenario, n_steps: int | None = None, gain_kind: str | Non
     ctrl = {a.agent_id: AgentController.create(a.agent_id, a.role, a.gains[kind], sc.control_period,
                                                gait_params=sc.gait_params)
             for a in sc.agents}
-    from hybrid_team_control.design import follower_kernels, leader_kernels
+    from hybrid_team_control.control import follower_kernels, leader_kernels
     follower_kernels.warm_up()        # loaded before the clock starts, as the nodes do before READY
     leader_kernels.warm_up()
     states = {a: [sim.X[a].copy()] for a in ctrl}

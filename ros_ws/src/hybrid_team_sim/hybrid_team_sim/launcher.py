@@ -293,7 +293,7 @@ def launch(scenario_file, record=None, gain_kind=None, duration=None, out_dir=No
     eff.write_text(yaml.safe_dump(cfg, sort_keys=False))
     load_scenario(eff)                            # the file the nodes read is valid as written
     t0 = time.monotonic()
-    from hybrid_team_control.design import follower_kernels, leader_kernels
+    from hybrid_team_control.control import follower_kernels, leader_kernels
     from hybrid_team_control.models import tractor_trailer_kernels
     from . import plant_kernels
     follower_kernels.warm_up()          # compile once into numba's cache, not in every node at once

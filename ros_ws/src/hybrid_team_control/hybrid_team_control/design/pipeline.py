@@ -25,11 +25,13 @@ from ..models.biped import S5, Biped
 from ..models.params import load_biped, load_tractor_trailer, load_yaml
 from ..models.tractor_trailer import TractorTrailer
 from ..models.validation import require_keys
+from ..artifact import FORMAT_VERSION as ARTIFACT_FORMAT_VERSION
+from ..artifact import artifact_name, load_artifact, write_artifact
+from ..control.error_system import FollowerErrorSystem, LeaderErrorSystem, default_reference_matrices
 from . import lmi, tp_model
-from .error_system import FollowerErrorSystem, LeaderErrorSystem, default_reference_matrices
 from .lpv import AgentLPV, SchedulingBox, coupling_bound, estimate_model_error
 
-FORMAT_VERSION = 1
+DESIGN_YAML_VERSION = 1      # the design YAML's `version`
 TOP_KEYS = ["version", "reference_rate", "rho", "solver", "margin", "coupling", "agents", "tp", "h2", "roster",
             "model_error", "lemma_rows", "cutting_planes"]
 # model_error and lemma_rows per agent type default to the top-level values; model_error_coordinates
@@ -54,8 +56,8 @@ def load_design(path: str | Path) -> dict:
     cfg.setdefault("lemma_rows", "all")
     cfg.setdefault("cutting_planes", False)
     require_keys(cfg, TOP_KEYS, str(path))
-    if cfg["version"] != FORMAT_VERSION:
-        raise ValueError(f"{path}: version: expected {FORMAT_VERSION}, got {cfg['version']!r}")
+    if cfg["version"] != DESIGN_YAML_VERSION:
+        raise ValueError(f"{path}: version: expected {DESIGN_YAML_VERSION}, got {cfg['version']!r}")
     require_keys(cfg["coupling"], ["gain", "state_bound_leader", "state_bound_follower_position"], f"{path}: coupling")
     if not isinstance(cfg["agents"], dict) or not cfg["agents"]:
         raise ValueError(f"{path}: agents: expected a mapping of agent types")
@@ -295,7 +297,7 @@ def design_agent(agent: AgentDesign, cfg: dict, kinds=("hinf", "h2"), rng=None, 
         progress(f"{agent.kind}: {kind} certified with {res.solver}: max vertex eigenvalue "
                  f"{cert.max_block_eig:.3e}, min eig W {cert.min_eig_W:.3e}  [{t_lmi:.1f} s]")
         arrays = {
-            "format_version": np.array(FORMAT_VERSION), "agent_type": np.array(agent.kind),
+            "format_version": np.array(ARTIFACT_FORMAT_VERSION), "agent_type": np.array(agent.kind),
             "design_kind": np.array(kind), "model_hash": np.array(agent.model_hash),
             "K": _expand_gains(res.K, keep, n_full), "Y": res.Y, "W": res.W,
             "lmi_states": keep, "w_min": np.array(w_min), "rho": np.array(rho if kind == "hinf" else np.inf),
@@ -347,18 +349,6 @@ def _versions() -> dict:
             "cvxpy": cvxpy.__version__, "pinocchio": pinocchio.__version__}
 
 
-def artifact_name(agent_type: str, kind: str) -> str:
-    return f"{agent_type}_{kind}.npz"
-
-
-def write_artifact(path: Path, arrays: dict) -> str:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez_compressed(tmp, **arrays)
-    tmp.replace(path)
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
 def write_roster(out_dir: Path, roster: dict, digests: dict) -> list:
     """One file per agent: which shared design it uses (decentralized: same kind, same gains)."""
     teams, followers = int(roster["teams"]), int(roster["followers_per_team"])
@@ -404,23 +394,6 @@ def run_design(path: str | Path, out_dir: str | Path, agent_types=None, kinds=("
 
 
 # ----------------------------------------------------------------------------- verification
-def load_artifact(path: str | Path) -> dict:
-    path = Path(path)
-    if not path.exists():
-        raise ValueError(f"{path}: gain file not found (run `hybrid-team design`)")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    except Exception as exc:  # noqa: BLE001 - any unreadable file is one clear error
-        raise ValueError(f"{path}: not a readable gain artifact ({exc})") from None
-    for key in ("format_version", "K", "W", "Y", "vertices_A", "model_hash", "design_kind"):
-        if key not in arrays:
-            raise ValueError(f"{path}: gain artifact lacks '{key}'")
-    if int(arrays["format_version"]) != FORMAT_VERSION:
-        raise ValueError(f"{path}: format_version {int(arrays['format_version'])} != {FORMAT_VERSION}")
-    return arrays
-
-
 XR_TILDE = (21, 22, 23)       # X~_R of the follower error state e_j (44)
 
 
@@ -462,7 +435,7 @@ def verify_artifact(path: str | Path, position_gain: float | None = None) -> dic
            "gains_match": gains_ok}
     if rep["agent_type"] == "follower":
         if position_gain is None:
-            from .gait import GaitParams
+            from ..control.gait_params import GaitParams
             position_gain = GaitParams().position_gain
         if position_gain and all(i in keep for i in XR_TILDE):
             sel = np.zeros(len(keep))

@@ -36,7 +36,7 @@ class ControllerHost:
         for aid in agent_ids:
             spec = scenario.agent(aid)
             self.ctrl[aid] = AgentController.create(aid, spec.role, spec.gains[gain_kind], scenario.control_period,
-                                                    reference_rate=10.0, gait_params=scenario.gait_params)
+                                                    gait_params=scenario.gait_params)
         per_team = scenario.per_team_topics
         self.cmd_out = Outbox(node, "command", agent_ids, per_team, qos.STATE)
         self.diag_out = Outbox(node, "diagnostics", agent_ids, per_team, qos.STATE)
@@ -151,10 +151,10 @@ def main(argv=None) -> int:
         # sees this node's endpoints matched (the ROS 2 launch file has no other start signal)
         # then meets a warm controller, not a step 0 that waits for the compiler
         if "follower" in roles:
-            from ..design.follower_kernels import warm_up
+            from ..control.follower_kernels import warm_up
             warm_up()
         if "leader" in roles:
-            from ..design.leader_kernels import warm_up as warm_up_leader
+            from ..control.leader_kernels import warm_up as warm_up_leader
             warm_up_leader()
         host = ControllerHost(node, sc, ids, kind, pending_timeout=float(sc.cfg["lockstep"]["timeout"]) / 2,
                               diagnostics_readers=readers)

@@ -14,11 +14,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..design.error_system import FollowerErrorSystem, LeaderErrorSystem
-from ..design.gait import Gait
-from ..design.gains import PDCLaw
-from ..design import reference_kernels as rk
-from ..design.reference import N_R, ReferenceModel
+from ..control.error_system import FollowerErrorSystem, LeaderErrorSystem
+from ..control.gait import Gait
+from ..control.pdc import PDCLaw
+from ..control import reference_kernels as rk
+from ..control.reference import N_R, ReferenceModel
 from ..models.biped import Biped
 from ..models.params import load_biped, load_tractor_trailer
 from ..models.tractor_trailer import TractorTrailer
@@ -137,10 +137,10 @@ class AgentController:
         self.last_error = ""
 
     @classmethod
-    def create(cls, agent_id: str, role: str, gains_path, control_period: float, reference_rate: float = 10.0,
-               gait_params=None):
-        """Build from the package's nominal model and a gain artifact (refused if stale); a follower
-        walks with `gait_params` (GaitParams; default its defaults)."""
+    def create(cls, agent_id: str, role: str, gains_path, control_period: float, gait_params=None):
+        """Build from the package's nominal model and a gain artifact (refused if stale): the
+        reference model runs at the rate the gains were designed for (artifact.DesignContract); a
+        follower walks with `gait_params` (GaitParams; default its defaults)."""
         if role == "leader":
             model = TractorTrailer(load_tractor_trailer())
             es = LeaderErrorSystem(model)
@@ -150,6 +150,7 @@ class AgentController:
             es = FollowerErrorSystem(model, gait=Gait(model, params=gait_params))   # stepping gait (N22, N29)
             hitch = TractorTrailer(load_tractor_trailer()).params.d
         gains = PDCLaw(gains_path, expected_model_hash=model.model_hash)
+        reference_rate = gains.contract.reference_rate
         es.A_r, es.B_r = -reference_rate * np.eye(N_R), reference_rate * np.eye(N_R)
         return cls(agent_id, role, gains, es, ReferenceModel(rate=reference_rate), hitch, control_period)
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..design.reference import FormationPlan
+from ..control.reference import FormationPlan
 
 
 class LeaderReference:

@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from ..design.gait_params import GaitParams
-from ..design.reference import FormationPlan
+from ..control.gait_params import GaitParams
+from ..control.reference import FormationPlan
 from ..models.params import load_biped, load_tractor_trailer, parse_yaml
 from ..models.validation import positive_scalar, require_keys
 
@@ -314,9 +314,14 @@ def _build(path: Path, text: str, cfg: dict) -> Scenario:
         if pr["topics"] not in ("per_agent", "per_team"):
             raise ScenarioError(f"{w}: processes.topics: expected 'per_agent' or 'per_team', got {pr['topics']!r}")
         g = cfg["gains"]
-        require_keys(g, ["dir", "kind"], f"{w}: gains")
+        require_keys({k: v for k, v in g.items() if k != "coupling_excess"} if isinstance(g, dict) else g,
+                     ["dir", "kind"], f"{w}: gains")
         if g["kind"] not in ("hinf", "h2"):
             raise ScenarioError(f"{w}: gains.kind: expected 'hinf' or 'h2', got {g['kind']!r}")
+        g["coupling_excess"] = float(_number(f"{w}: gains.coupling_excess", g.get("coupling_excess", 1.0)))
+        if not g["coupling_excess"] >= 1.0:
+            raise ScenarioError(f"{w}: gains.coupling_excess: expected a factor >= 1 (how far the run's coupling "
+                                f"may exceed the design's bound), got {g['coupling_excess']!r}")
         cfg["gait"] = GaitParams.from_mapping(cfg.get("gait"), where=f"{w}: gait").as_dict()
         # the formation: validated by building it
         plan = FormationPlan.from_config(copy.deepcopy(cfg["formation"]), load_tractor_trailer().d,
@@ -348,9 +353,11 @@ def _build(path: Path, text: str, cfg: dict) -> Scenario:
     return sc
 
 
-def check_gains(sc: Scenario) -> None:
-    """Every agent's gain artifact exists, is readable, matches its role and the nominal model."""
-    from ..design.pipeline import load_artifact, verify_artifact
+def check_gains(sc: Scenario, certify: bool = True) -> None:
+    """Every agent's gain artifact exists, is readable, matches its role and the nominal model, and
+    its design covers the run (`check_design_contract`); with `certify`, a non-default gait position
+    gain is re-certified against the follower artifact (N29; this imports the LMI module)."""
+    from ..artifact import DesignContract, load_artifact
     from ..models.biped import Biped
     from ..models.tractor_trailer import TractorTrailer
     hashes = {"leader": TractorTrailer(load_tractor_trailer()).model_hash, "follower": Biped(load_biped()).model_hash}
@@ -361,6 +368,7 @@ def check_gains(sc: Scenario) -> None:
             continue
         try:
             art = load_artifact(p)
+            contract = DesignContract.of(art, str(p))
         except ValueError as exc:
             raise ScenarioError(f"{sc.path}: gains ({sc.gain_kind}) for {a.agent_id}: {exc}") from None
         if str(art["agent_type"]) != a.role:
@@ -368,9 +376,11 @@ def check_gains(sc: Scenario) -> None:
         if str(art["model_hash"]) != hashes[a.role]:
             raise ScenarioError(f"{sc.path}: gains: {p} was designed for another {a.role} model "
                                 "(stale gains: re-run `hybrid-team design`)")
+        check_design_contract(sc, a.role, contract, p)
         k_x = sc.gait_params.position_gain
-        if a.role == "follower" and k_x != GaitParams().position_gain:
+        if certify and a.role == "follower" and k_x != GaitParams().position_gain:
             # the default is checked by `hybrid-team verify-gains`; another gain here (N29)
+            from ..design.pipeline import verify_artifact
             try:
                 rep = verify_artifact(p, position_gain=k_x)
             except (KeyError, ValueError) as exc:
@@ -383,16 +393,51 @@ def check_gains(sc: Scenario) -> None:
         seen[p] = True
 
 
-def node_scenario(node, cli_value=None, check_gain_files: bool = True) -> Scenario:
-    """The scenario of a node shell: `--scenario FILE` or the ROS parameter `scenario`."""
+def coupled_count(sc: Scenario, role: str) -> int:
+    """Agents that couple into one agent of `role` in this scenario (Assumption III.A.3): the other
+    leaders, or the other followers of the largest team."""
+    if role == "leader":
+        return len(sc.teams) - 1
+    sizes = [sum(1 for a in sc.agents if a.team == i and a.role == "follower") for i in sc.teams]
+    return max(sizes) - 1 if sizes else 0
+
+
+def check_design_contract(sc: Scenario, role: str, contract, path) -> None:
+    """The co-channel coupling of the run within the bound the design certified for (N36): the
+    design bounds sqrt(n_other) * gain (lpv.coupling_bound), so the run's coupling relative to it is
+    sqrt(n_run / n_design) * gain_run / gain_design; above 1 it is refused unless the scenario allows
+    that excess explicitly (gains.coupling_excess, a factor >= 1)."""
+    gain = float(sc.cfg["coupling"]["gain"])
+    n_run = coupled_count(sc, role)
+    if gain == 0.0 or n_run == 0:
+        return
+    if contract.coupling_gain <= 0.0 or contract.coupled_agents <= 0:
+        excess = math.inf
+    else:
+        excess = math.sqrt(n_run / contract.coupled_agents) * gain / contract.coupling_gain
+    allowed = float(sc.cfg["gains"].get("coupling_excess", 1.0))
+    if excess > allowed * (1 + 1e-12):
+        raise ScenarioError(
+            f"{sc.path}: the {role} gains {path} were designed for coupling gain {contract.coupling_gain:g} from "
+            f"{contract.coupled_agents} coupled agents; this scenario has gain {gain:g} from {n_run} "
+            f"(the coupling bound exceeded {excess:.3g}x). Re-run the design for this team size, or accept the "
+            f"excess with gains.coupling_excess: {math.ceil(excess * 100) / 100:g} (the certificate then does "
+            f"not cover the coupling)")
+
+
+def node_scenario(node, cli_value=None, check_gain_files: bool = True, certify: bool = False) -> Scenario:
+    """The scenario of a node shell: `--scenario FILE` or the ROS parameter `scenario` (gain files
+    checked, certificates only with `certify`: the plant simulator does it for the node set, so
+    that a controller process imports no LMI code)."""
     path = cli_value or node.param("scenario")
     if not path:
         raise ScenarioError("need a scenario (--scenario FILE or -p scenario:=FILE)")
-    return load_scenario(path, check_gain_files)
+    return load_scenario(path, check_gain_files, certify=certify)
 
 
-def load_scenario(path, check_gain_files: bool = True, text: str | None = None) -> Scenario:
-    """Read and validate a scenario file (or `text` as if read from `path`)."""
+def load_scenario(path, check_gain_files: bool = True, text: str | None = None, certify: bool = True) -> Scenario:
+    """Read and validate a scenario file (or `text` as if read from `path`); `check_gain_files`:
+    the gain artifacts too (`check_gains`, with `certify`)."""
     path = Path(path)
     if text is None:
         if not path.is_file():
@@ -404,5 +449,5 @@ def load_scenario(path, check_gain_files: bool = True, text: str | None = None) 
         raise ScenarioError(str(exc)) from None
     sc = _build(path.resolve(), text, cfg)
     if check_gain_files:
-        check_gains(sc)
+        check_gains(sc, certify=certify)
     return sc

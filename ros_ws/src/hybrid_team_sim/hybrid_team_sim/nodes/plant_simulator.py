@@ -252,7 +252,7 @@ def main(argv=None) -> int:
     if node is None:
         return 2
     try:
-        sc = node_scenario(node, args.scenario, check_gain_files=False)
+        sc = node_scenario(node, args.scenario, certify=True)    # the set's gain checks (N36)
         agents = args.agents or node.param("agents")
         ids = [a.strip() for a in str(agents).split(",")] if agents else None
         sim = PlantSimulator(sc, ids)

@@ -521,7 +521,7 @@ def reference_input(run, agent, cfg) -> tuple:
             return rt, r01 + off, "r01 + offset (29), recorded /formation/reference"
         d = _hitch_length(cfg)
         if d is not None:
-            from hybrid_team_control.design.reference import trailer_planar_from_leader
+            from hybrid_team_control.control.reference import trailer_planar_from_leader
             return rt, trailer_planar_from_leader(r01, d) + off, \
                 f"trailer point of r01 (hitch {d:g} m) + offset (30), recorded /formation/reference"
     t, Xr = _sort(agent.diag_t, agent.reference_state)
@@ -545,7 +545,7 @@ def _gains_for(agent, gains):
     if g is None:
         return None
     if not isinstance(g, Mapping):
-        from hybrid_team_control.design.pipeline import load_artifact
+        from hybrid_team_control.artifact import load_artifact
         g = load_artifact(g)
     return g
 

@@ -127,7 +127,7 @@ def find_gains_dir(path) -> Path | None:
 
 def load_gains(gains_dir, label: str) -> dict:
     """{"leader": arrays, "follower": arrays} of <type>_<label>.npz in gains_dir (those present)."""
-    from hybrid_team_control.design.pipeline import artifact_name, load_artifact
+    from hybrid_team_control.artifact import artifact_name, load_artifact
     out = {}
     d = find_gains_dir(gains_dir)
     if d is None:

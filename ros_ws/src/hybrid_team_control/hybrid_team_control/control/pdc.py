@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .pipeline import load_artifact
-from .tp_model import TPModel
+from ..artifact import DesignContract, load_artifact
+from .tp_weights import TPModel
 
 
 class StaleGains(ValueError):
@@ -29,6 +29,7 @@ class PDCLaw:
         if expected_model_hash is not None and expected_model_hash != self.model_hash:
             raise StaleGains(f"{self.path}: gains designed for model {self.model_hash[:12]}..., "
                              f"this controller runs model {expected_model_hash[:12]}... (re-run `hybrid-team design`)")
+        self.contract = DesignContract.of(a, str(self.path))    # what the design assumed (reference rate, ...)
         self.agent_type = str(a["agent_type"])
         self.kind = str(a["design_kind"])
         self.K = np.ascontiguousarray(a["K"])
