@@ -160,7 +160,7 @@ def test_the_simulator_node_publishes_a_frozen_agent_as_status_frozen(tmp_path, 
     the same with per-team arrays."""
     from hybrid_team_control.transport import qos
     from hybrid_team_control.transport.node import create_node
-    from hybrid_team_sim.nodes.plant_simulator import SimulatorHost
+    from hybrid_team_sim.lockstep import SimulatorHost
     for topics in ("per_agent", "per_team"):
         sc = _scenario(tmp_path, processes={"topics": topics})
         node = create_node(f"status_{topics}")
@@ -191,7 +191,7 @@ def test_ground_truth_is_built_only_for_subscribed_topics(tmp_path, backend, mon
     from hybrid_team_control.runtime.agent_topics import Outbox
     from hybrid_team_control.transport import qos
     from hybrid_team_control.transport.node import create_node
-    from hybrid_team_sim.nodes.plant_simulator import SimulatorHost
+    from hybrid_team_sim.lockstep import SimulatorHost
     monkeypatch.setattr(Outbox, "SUBSCRIBED_RECHECK_S", 0.0)
     sc = _scenario(tmp_path)
     node = create_node("ground_truth")

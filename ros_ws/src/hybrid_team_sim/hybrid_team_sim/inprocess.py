@@ -1,6 +1,7 @@
 """The scenario stepped in one process without DDS: the same pure classes the nodes wrap
 (PlantSimulator, AgentController, LeaderReference), called directly. Used by bench/runtime.py for
-the DDS-overhead ratio and by a test that checks the distributed run reproduces it bit for bit."""
+the DDS-overhead ratio, and by tests/test_lockstep_protocol.py, which checks that the protocol
+classes (SimulatorHost, ControllerHost) on an in-memory transport reproduce it bit for bit."""
 from __future__ import annotations
 
 import time
@@ -9,6 +10,7 @@ import numpy as np
 
 from hybrid_team_control.runtime.controller import AgentController
 from hybrid_team_control.runtime.leader_reference import LeaderReference
+from hybrid_team_control.runtime.messages import wire_time
 from hybrid_team_control.runtime.scenario import Scenario
 
 from .plant import PlantSimulator
@@ -31,6 +33,7 @@ def run_inprocess(sc: Scenario, n_steps: int | None = None, gain_kind: str | Non
     t0 = time.perf_counter()
     for k in range(n):
         t, r01, offs = ref.sample(k)
+        t = wire_time(t)              # as the nodes read it from the messages' stamps
         for aid, c in ctrl.items():
             c.on_reference(t, r01, offs)
             out = c.step(k, t, sim.X[aid])

@@ -107,7 +107,6 @@ class ControlOutput:
     feedback: np.ndarray
     compute_time_us: float    # wall time of the step
     compute_cpu_us: float     # thread CPU time of the step (what the step costs, preemption excluded)
-    stale_reference: bool
 
 
 class AgentController:
@@ -174,9 +173,6 @@ class AgentController:
         self.refs.add(ReferenceSample(float(t), r01, off))
         return True
 
-    def has_reference(self, t: float) -> bool:
-        return self.refs.exact(t) is not None
-
     def validate_state(self, X):
         try:
             return finite_vector(f"{self.agent_id} state", X, STATE_SIZE[self.role])
@@ -233,4 +229,4 @@ class AgentController:
             track, pos = e[9:36], float(np.hypot(e[21], e[22]))
         return ControlOutput(int(step), float(t), U, track, pos, X_r, e, u,
                              (time.perf_counter() - t0) * 1e6,
-                             (time.thread_time() - c0) * 1e6, stale)
+                             (time.thread_time() - c0) * 1e6)

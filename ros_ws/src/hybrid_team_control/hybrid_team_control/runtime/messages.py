@@ -29,6 +29,13 @@ def stamp_seconds(stamp) -> float:
     return stamp.sec + stamp.nanosec * 1e-9
 
 
+def wire_time(t: float) -> float:
+    """t as a node reads it back from a header stamp (whole nanoseconds): what an in-process loop
+    gives its controllers so that it matches the distributed run to the bit."""
+    sec, nsec = split_time(t)
+    return sec + nsec * 1e-9
+
+
 class Factory:
     """Message constructors of one node's backend."""
 

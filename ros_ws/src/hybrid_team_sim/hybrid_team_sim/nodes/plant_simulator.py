@@ -1,5 +1,6 @@
 """`ros2 run hybrid_team_sim plant_simulator` — integrates the true plants of a scenario's agents in
-deterministic lock-step with their controllers. Thin shell around plant.PlantSimulator.
+deterministic lock-step with their controllers. Thin shell around lockstep.SimulatorHost
+(the protocol and link model) and plant.PlantSimulator (the physics).
 
 Each step k: publish /clock t_k and every agent's /<agent>/state (step k); wait for every
 /<agent>/command of step k (after `lockstep.timeout` the last command is held and the miss
@@ -11,207 +12,14 @@ With processes.topics: per_team the same messages go as one array per team and s
 from __future__ import annotations
 
 import argparse
-import json
-import select
 import sys
-import time
 
-import numpy as np
-
-from hybrid_team_control.runtime.agent_topics import Inbox, Outbox
-from hybrid_team_control.runtime.messages import T_CLOCK, Factory, vec
-from hybrid_team_control.runtime.node_set import PARAMETERS, simulator_count
+from hybrid_team_control.runtime.node_set import PARAMETERS
 from hybrid_team_control.runtime.scenario import ScenarioError, node_scenario
-from hybrid_team_control.transport import qos
 from hybrid_team_control.transport.node import node_for_main, report_published, shutdown, split_ros_args
 
-from ..plant import TORQUE_SIZE, PlantSimulator
-
-
-class SimulatorHost:
-    """`expected_readers`: subscribers each state topic needs before the start — an int, or with
-    per-team topics a dict team -> count (node_set.state_readers)."""
-
-    def __init__(self, node, sim: PlantSimulator, expected_readers=1, injected_readers: int = 0):
-        self.node, self.sim, self.f = node, sim, Factory(node)
-        self.expected_readers = expected_readers
-        self.injected_readers = injected_readers       # e.g. the launched recorder: matched before READY
-        self.clock_pub = node.create_publisher(T_CLOCK, "/clock", qos.CLOCK_PUBLISHER)
-        # one node set per domain (N35): the /clock writers this probe matches are the set's own
-        # simulators; one more is another node set's simulator (or a replay) on this domain
-        self.clock_probe = node.create_subscription(T_CLOCK, "/clock", lambda data: None, qos.CLOCK, raw=True)
-        self.clock_writers_expected = simulator_count(sim.sc)
-        self.foreign_clock_writers = 0         # the most seen beyond the set's own
-        self.warned_foreign = False
-        self.cmd = {}                  # agent -> (step, torque) of the current step
-        self.torque_size = {a.agent_id: TORQUE_SIZE[a.role] for a in sim.agents}
-        self.misses = {a.agent_id: 0 for a in sim.agents}
-        self.dropped = {a.agent_id: 0 for a in sim.agents}
-        self.k = 0
-        self.t_published = {}          # agent -> wall time its state of this step was published
-        self.rtt_us = []               # state publish -> command arrival, wall [us]
-        self.phase_s = dict.fromkeys(("publish_states", "wait_commands", "publish_injected", "integrate"), 0.0)
-        ids, per_team = [a.agent_id for a in sim.agents], sim.sc.per_team_topics
-        self.state_out = Outbox(node, "state", ids, per_team, qos.STATE)
-        self.inj_out = Outbox(node, "injected", ids, per_team, qos.STATE)
-        self.cmd_in = Inbox(node, "command", ids, per_team, qos.STATE, self.on_command)
-        links = sim.sc.cfg["links"]
-        self.drop_p = float(links["drop"])       # lossy links (issue 5, N25)
-        self.link_rng = {a.agent_id: np.random.default_rng([int(sim.sc.cfg["seed"]), a.team, a.index,
-                                                             int(links["seed_offset"])]) for a in sim.agents}
-        self.link_drops = {a.agent_id: 0 for a in sim.agents}
-        self.cut = set()               # agents whose state or command is lost this step
-        self.ext = {}                  # external agent -> {step: X}
-        self.ext_misses = 0
-        # coupling across simulators (per-team split): the partners' states on their own per-agent
-        # topics even when the team's states are batched, so that a simulator receives the few
-        # states it needs, not every other team's whole array (N27)
-        ext, shared = sim.needs_external(), sim.needed_elsewhere()
-        self.ext_in = Inbox(node, "state", ext, False, qos.STATE, self.on_external) if ext else None
-        self.shared_out = Outbox(node, "state", shared, False, qos.STATE) if per_team and shared else None
-        self.shared_agents = [a for a in sim.agents if a.agent_id in shared]
-
-    def check_foreign_sets(self) -> int:
-        """/clock writers beyond this node set's simulators now (recorded as the maximum seen)."""
-        n = max(0, self.clock_probe.matched_count() - self.clock_writers_expected)
-        self.foreign_clock_writers = max(self.foreign_clock_writers, n)
-        return n
-
-    @property
-    def foreign_commands(self) -> int:
-        """Elements of the team command arrays for agents not simulated here."""
-        return self.cmd_in.foreign
-
-    def matched(self) -> bool:
-        return (self.cmd_in.matched() and (self.ext_in is None or self.ext_in.matched())
-                and self.state_out.matched(self.expected_readers) and self.inj_out.matched(self.injected_readers))
-
-    def on_command(self, aid: str, msg) -> None:
-        try:
-            U = vec(msg.torque)
-            if msg.agent_id != aid or U.shape != (self.torque_size[aid],) or not np.all(np.isfinite(U)):
-                raise ValueError
-        except (ValueError, TypeError):
-            self.dropped[aid] += 1
-            return
-        if aid in self.cut:
-            return                      # its state was lost on the link: no command this step
-        if self.drop_p and self.link_rng[aid].random() < self.drop_p:
-            self.cut.add(aid)           # the command is lost on the link
-            self.link_drops[aid] += 1
-            return
-        if int(msg.step) == self.k and aid not in self.cmd:
-            self.cmd[aid] = U
-            self.rtt_us.append((time.perf_counter() - self.t_published.get(aid, 0.0)) * 1e6)
-
-    def on_external(self, aid: str, msg) -> None:
-        """A coupled agent simulated by another process: its state by step (the other simulator
-        may already be one step ahead)."""
-        X = vec(msg.state)
-        if X.size and np.all(np.isfinite(X)):
-            by_step = self.ext.setdefault(aid, {})
-            by_step[int(msg.step)] = X
-            for old in [k for k in by_step if k < self.k - 2]:
-                del by_step[old]
-
-    def _state(self, a):
-        """The AgentState of agent `a` at the current step."""
-        f, sim = self.f, self.sim
-        return f.State(header=f.header(sim.t), agent_id=a.agent_id, team=a.team, index=a.index,
-                       role=0 if a.role == "leader" else 1, step=sim.k, status=int(a.agent_id in sim.failed),
-                       state=f.floats(sim.X[a.agent_id]))
-
-    def publish_states(self) -> None:
-        f = self.f
-        self.clock_pub.publish(f.Clock(clock=f.time(self.sim.t)))
-        out, sent = self.state_out, []
-        for a in self.sim.agents:
-            if a.agent_id in self.cut:
-                continue                # lost on the link
-            out.put(a.agent_id, self._state(a))
-            self.t_published[a.agent_id] = time.perf_counter()     # per agent: published now
-            sent.append(a.agent_id)
-        if out.flush():                 # per team: published now
-            now = time.perf_counter()
-            for aid in sent:
-                self.t_published[aid] = now
-        if self.shared_out is not None:
-            for a in self.shared_agents:
-                self.shared_out.put(a.agent_id, self._state(a))
-
-    def run_step(self, timeout: float, wall_deadline: float | None = None) -> None:
-        """One step: states out, commands in (or held), exogenous terms, integration. Lock-step:
-        wait for every command up to `timeout`; free-running (`wall_deadline` given): wait until
-        the step's wall-clock deadline and hold whatever did not arrive (a deadline miss)."""
-        sim = self.sim
-        self.k = sim.k
-        self.cmd = {}
-        self.cut = set()
-        if self.drop_p:
-            for a in sim.agents:
-                if self.link_rng[a.agent_id].random() < self.drop_p:
-                    self.cut.add(a.agent_id)
-                    self.link_drops[a.agent_id] += 1
-        t0 = time.perf_counter()
-        self.publish_states()
-        t1 = time.perf_counter()
-        want = len(sim.agents)
-        need_ext = sim.needs_external()
-        exo, queue = None, []
-        if not need_ext:   # the exogenous terms need only the states at t_k: published while the controllers work
-            exo, queue = self.injected()
-        t_inj = time.perf_counter() - t1
-        deadline = time.monotonic() + timeout if wall_deadline is None else wall_deadline
-        def complete():
-            return len(self.cmd) + len(self.cut - set(self.cmd)) >= want and all(sim.k in self.ext.get(e, {}) for e in need_ext)
-        while not complete() and time.monotonic() < deadline and self.node.ok():
-            if queue:                  # commands that are in first, then a few ground-truth messages
-                self.node.spin_once(0.0)
-                for aid, msg in queue[:3]:
-                    self.inj_out.put(aid, msg)
-                del queue[:3]
-                if not queue:
-                    self.inj_out.flush()
-            else:
-                self.node.spin_once(min(0.05, max(0.0, deadline - time.monotonic())))
-        for aid, msg in queue:
-            self.inj_out.put(aid, msg)
-        self.inj_out.flush()
-        for a in sim.agents:
-            if a.agent_id in self.cmd:
-                sim.set_command(a.agent_id, self.cmd[a.agent_id])
-            elif a.agent_id not in self.cut:
-                self.misses[a.agent_id] += 1           # hold the last command (timeout)
-        for e in need_ext:
-            by_step = self.ext.get(e, {})
-            if sim.k in by_step:
-                sim.external[e] = by_step[sim.k]
-            elif by_step:                              # not heard this step: its latest state
-                sim.external[e] = by_step[max(by_step)]
-                self.ext_misses += 1
-        t2 = time.perf_counter()
-        if exo is None:                # per-team split: with the other teams' leader states of step k
-            exo, queue = self.injected()
-            for aid, msg in queue:
-                self.inj_out.put(aid, msg)
-            self.inj_out.flush()
-        t3 = time.perf_counter()
-        sim.advance(exo)
-        ph = self.phase_s
-        ph["publish_states"] += t1 - t0
-        ph["publish_injected"] += t_inj + t3 - t2
-        ph["wait_commands"] += t2 - t1 - t_inj
-        ph["integrate"] += time.perf_counter() - t3
-
-    def injected(self) -> tuple:
-        """The step's exogenous terms (drawn once) and their ground-truth messages to publish."""
-        sim, f = self.sim, self.f
-        exo, t = sim.exogenous(), sim.t
-        wanted = self.inj_out.subscribed           # built only when someone listens (N27)
-        msgs = [(aid, f.Injected(header=f.header(t), agent_id=aid, step=sim.k,
-                                 disturbance=f.floats(v), coupling=f.floats(c)))
-                for aid, (v, c) in exo.items() if wanted(aid)]
-        return exo, msgs
+from ..lockstep import SimulatorHost, run_lockstep
+from ..plant import PlantSimulator
 
 
 def _readers(value):
@@ -227,11 +35,6 @@ def _readers(value):
         return out
     except ValueError:
         raise ValueError(f"--expected-readers {text!r}: expected a count N or per team 'i=N,j=M'") from None
-
-
-def _wait_start_line(timeout: float) -> bool:
-    r, _, _ = select.select([sys.stdin], [], [], timeout)
-    return bool(r) and sys.stdin.readline().strip() == "start"
 
 
 def main(argv=None) -> int:
@@ -265,7 +68,7 @@ def main(argv=None) -> int:
         shutdown()
         return 2
     try:
-        return _run(node, sc, sim, host, args)
+        return run_lockstep(node, sc, sim, host, args.wait_for_start, args.summary)
     except KeyboardInterrupt:          # rclpy's SIGINT outside spin_once: stopped
         return 130
     finally:
@@ -274,80 +77,6 @@ def main(argv=None) -> int:
             node.get_logger().warning("not every reader acknowledged the final samples within 4 s")
         node.destroy()
         shutdown()
-
-
-def _run(node, sc, sim, host, args) -> int:
-    """Wait until matched (and for the launcher's go), then step the run to its end."""
-    ls = sc.cfg["lockstep"]
-    t_wait = time.monotonic() + float(ls["start_timeout"])
-    while not host.matched() and node.ok():
-        if time.monotonic() > t_wait:
-            print("plant_simulator: error: endpoints not matched within lockstep.start_timeout", file=sys.stderr)
-            return 4
-        node.spin_once(0.05)
-    if not node.ok():
-        return 130
-    spin_until_quiet = time.monotonic() + 0.5            # discovery of what else is on the domain
-    while time.monotonic() < spin_until_quiet and node.ok():
-        node.spin_once(0.05)
-    if host.check_foreign_sets():
-        print(f"plant_simulator: error: another node set is running on this ROS domain: /clock has "
-              f"{host.clock_probe.matched_count()} publishers, this set has {host.clock_writers_expected} "
-              f"simulator(s); run one node set per domain (ROS_DOMAIN_ID)", file=sys.stderr)
-        return 4
-    print(f"READY plant_simulator {len(sim.agents)} agents", flush=True)
-    if args.wait_for_start:
-        while not _wait_start_line(0.1):
-            node.spin_once(0.0)
-            if not node.ok() or time.monotonic() > t_wait:
-                return 4
-    n = sc.n_steps
-    wall0 = time.perf_counter()
-    report_every = max(1, n // 10)
-    timeout = float(ls["timeout"])
-    realtime = ls["mode"] == "realtime"
-    mono0 = time.monotonic()
-    next_probe = mono0 + 0.5
-    try:
-        while sim.k < n and node.ok():             # SIGINT / SIGTERM end the run early
-            if time.monotonic() >= next_probe:
-                next_probe += 0.5
-                if host.check_foreign_sets() and not host.warned_foreign:
-                    host.warned_foreign = True
-                    node.get_logger().error("another node set's /clock publisher appeared on this ROS domain "
-                                            "during the run: its messages may mix with this run's")
-            if realtime:
-                host.run_step(timeout, wall_deadline=mono0 + (sim.k + 1) * sc.control_period)
-                lag = time.monotonic() - (mono0 + sim.k * sc.control_period)
-                if lag < 0:
-                    time.sleep(-lag)
-            else:
-                host.run_step(timeout)
-            if sim.k % report_every == 0:
-                el = time.perf_counter() - wall0
-                print(f"plant_simulator: t = {sim.t:7.2f} / {sc.duration:g} s  ({100 * sim.k / n:3.0f} %, "
-                      f"real-time factor {sim.t / max(el, 1e-9):.2f}, misses {sum(host.misses.values())})", flush=True)
-    except KeyboardInterrupt:                  # rclpy's SIGINT outside spin_once: the run
-        pass                                   # ends here and is still summarized
-    host.k, host.cut = sim.k, set()
-    if node.ok():
-        host.publish_states()                  # the final state
-    wall = time.perf_counter() - wall0
-    summary = {"steps": sim.k, "t_end": sim.t, "wall_s": wall, "real_time_factor": sim.t / max(wall, 1e-9),
-               "misses": host.misses, "dropped_commands": host.dropped, "link_drops": host.link_drops,
-               "external_state_misses": host.ext_misses, "foreign_commands": host.foreign_commands,
-               "foreign_clock_publishers": host.foreign_clock_writers,
-               "failed": sim.failed, "topics": sc.cfg["processes"]["topics"],
-               "completed": sim.k >= n, "mode": ls["mode"],
-               "step_phase_us": {k: 1e6 * v / max(sim.k, 1) for k, v in host.phase_s.items()},
-               "round_trip_us": {"median": float(np.median(host.rtt_us)) if host.rtt_us else None,
-                                 "p99": float(np.percentile(host.rtt_us, 99)) if host.rtt_us else None,
-                                 "n": len(host.rtt_us)}}
-    if args.summary:
-        with open(args.summary, "w") as fh:
-            json.dump(summary, fh, indent=1)
-    print("SUMMARY " + json.dumps(summary), flush=True)
-    return 0 if summary["completed"] else 5
 
 
 if __name__ == "__main__":
