@@ -88,7 +88,25 @@ MULTI_PROCESS_MODULES = {"test_closed_loop", "test_faults", "test_team_topics", 
                          "test_transport", "test_cdr", "test_plant"}
 
 
+# not in `./run test --quick` (which CI does not use: CI runs everything): launched node sets,
+# DDS in this process, interop peers, builds and installs
+NOT_QUICK_MODULES = MULTI_PROCESS_MODULES | {"test_packaging", "test_one_set_per_domain", "test_recording_check",
+                                            "test_launch_files", "test_cli"}
+
+
+def pytest_addoption(parser):
+    parser.addoption("--quick", action="store_true",
+                     help="the unit tests only (no launched nodes, DDS, builds or slow checks): a few minutes")
+
+
 def pytest_collection_modifyitems(config, items):
+    if config.getoption("--quick"):
+        keep, drop = [], []
+        for item in items:
+            module = item.module.__name__.rsplit(".", 1)[-1]
+            (drop if item.get_closest_marker("slow") or module in NOT_QUICK_MODULES else keep).append(item)
+        items[:] = keep
+        config.hook.pytest_deselected(items=drop)
     for item in items:
         if item.module.__name__.rsplit(".", 1)[-1] in MULTI_PROCESS_MODULES and item.get_closest_marker("flaky") is None:
             item.add_marker(pytest.mark.flaky(reruns=1, reruns_delay=2))

@@ -43,6 +43,7 @@ def test_follower_task_joints_are_uncontrollable_integrators():
     assert rank(A[np.ix_(keep, keep)], g[keep]) == len(keep) == 19
 
 
+@pytest.mark.slow              # in the full suite, not in --quick
 def test_follower_design_with_excluded_task_joints_and_gain_bound(tmp_path):
     path = _cfg(tmp_path, {"follower": {
         "scheduling": [{"name": "knee L", "index": 15, "range": [-0.1, 0.1], "points": 2},

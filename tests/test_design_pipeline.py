@@ -76,6 +76,7 @@ def test_tampered_certificate_is_refused(small_design, tmp_path):
     assert not rep["ok"] and rep["min_eig_W"] < 0
 
 
+@pytest.mark.slow              # in the full suite, not in --quick
 def test_estimated_model_error_makes_this_design_infeasible_with_a_clear_error(tmp_path):
     """Assumption IV.1 bounds estimated from the +/-10 % true plant: (76) has no solution here; the
     error names the vertex (this is a finding, recorded in design/NOTES.md)."""

@@ -268,6 +268,7 @@ def test_h2_minimises_the_bound(sysd, reduced, e0):
     lmi.check_certificate(r, d["A"], None, None, d["g"], d["Qt"], d["R"], d["dF"], d["deps"])
 
 
+@pytest.mark.slow              # in the full suite, not in --quick
 def test_scs_margin_issue_is_detected_and_handled(sysd, e0):
     """SCS at eps 1e-4 returns 'optimal' H2 points that violate (78): re-solved, never accepted."""
     d = sysd

@@ -137,6 +137,7 @@ def test_the_gait_section_sets_the_followers_gait(tmp_path):
     load_scenario(_write(tmp_path, lambda c: c.update(gait={"position_gain": 2.0}), gains_dir=committed))   # H-inf holds
 
 
+@pytest.mark.slow              # in the full suite, not in --quick
 def test_random_mutations_of_the_paper_scenario_are_loaded_or_refused_never_crash():
     """300 random leaf mutations of paper.yaml (lists, mappings, strings, inf, nan, +-1e308, None,
     booleans, keyframe lists where a number belongs): each loads, or is refused with a
