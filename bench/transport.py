@@ -40,7 +40,7 @@ CODEC_SAMPLES = {                      # the sizes of a follower's messages
     DIAG_T: dict(agent_id="team1/follower1", step=1234, tracking_error=[0.1 * i for i in range(27)],
                  position_error=0.05, reference_state=[0.2 * i for i in range(27)],
                  error_state=[0.3 * i for i in range(27)], feedback=[0.4 * i for i in range(12)],
-                 compute_time_us=321.0, dropped_inputs=1, lost_inputs=2, missed_deadlines=3),
+                 compute_time_us=321.0, dropped_inputs=1, lost_inputs=2, stale_reference_steps=3),
 }
 
 

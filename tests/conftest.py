@@ -1,4 +1,5 @@
 """Fixtures shared by the test modules."""
+import os
 import random
 
 import pytest
@@ -26,6 +27,19 @@ def fresh_domain_id() -> int:
     return did
 
 
+# every process this session starts inherits this mark (the leftover check below counts only those)
+os.environ["HYBRID_TEAM_TEST_SESSION"] = f"{os.getpid()}-{random.random()}"
+_SESSION_MARK = ("HYBRID_TEAM_TEST_SESSION=" + os.environ["HYBRID_TEAM_TEST_SESSION"]).encode()
+
+
+def _ours(pid: str) -> bool:
+    try:
+        with open(f"/proc/{pid}/environ", "rb") as fh:
+            return _SESSION_MARK in fh.read().split(b"\0")
+    except OSError:
+        return False
+
+
 def pytest_terminal_summary(terminalreporter):
     """How many domain ids the session drew, and node processes it left running (there should be
     none: a leftover node on a reused domain would talk to a later test's node set)."""
@@ -34,7 +48,7 @@ def pytest_terminal_summary(terminalreporter):
     terminalreporter.write_line(f"DDS domain ids drawn: {n} (pool of {len(_POOL)}"
                                 + (", some reused)" if n > len(_POOL) else ")"))
     out = subprocess.run(["pgrep", "-af", r"hybrid_team_(control|sim)\.nodes\."], capture_output=True, text=True)
-    left = [line for line in out.stdout.splitlines() if line.strip()]
+    left = [line for line in out.stdout.splitlines() if line.strip() and _ours(line.split()[0])]
     if left:
         terminalreporter.write_line(f"WARNING: {len(left)} node processes still running after the session:")
         for line in left[:20]:

@@ -125,7 +125,7 @@ def test_columnar_path_sorts_and_checks_like_the_reference(tmp_path, tables):
             "agent_id": "team1/leader", "step": s, "tracking_error": x, "position_error": special[k % 6],
             "reference_state": np.arange(9.0) * k, "error_state": np.zeros(15), "feedback": -x[:2],
             "compute_time_us": 1.0 / (k + 1), "compute_cpu_us": 0.5, "dropped_inputs": 2**32 - 1 - k,
-            "lost_inputs": 0, "missed_deadlines": k}, t)
+            "lost_inputs": 0, "stale_reference_steps": k}, t)
         ids = ["team2/leader", "team1/leader"] if k == 5 else ["team1/leader", "team2/leader"]
         w.write("/formation/reference", {"header": hdr(20 - k), "r01": np.full(9, k * 1.5),
                                          "offsets": [{"agent_id": a, "offset": np.full(9, i + k * 0.5)}
@@ -224,7 +224,7 @@ def test_malformed_rows_duplicates_and_missing_offsets(tmp_path):
                 "header": hdr(s), "agent_id": a, "step": s, "tracking_error": np.full(d["n"], k * 1.0),
                 "position_error": 0.01 * k, "reference_state": np.full(9 if k != 9 else 8, 1.0 * k),
                 "error_state": np.zeros(d["ne"]), "feedback": np.ones(d["nu"]), "compute_time_us": 1.5 * k,
-                "compute_cpu_us": 1.0 * k, "dropped_inputs": k, "lost_inputs": 0, "missed_deadlines": k % 2}, t)
+                "compute_cpu_us": 1.0 * k, "dropped_inputs": k, "lost_inputs": 0, "stale_reference_steps": k % 2}, t)
         offs = [{"agent_id": a, "offset": np.full(9 if (k, a) != (6, "team1/leader") else 4, 1.0 * k)}
                 for a in AGENTS if (k, a) != (3, "team1/follower1")]
         w.write("/formation/reference", {"header": hdr(len(steps) - k), "r01": np.full(9 if k != 2 else 3, k * 1.0),
@@ -292,7 +292,7 @@ def test_unknown_and_older_types_fall_back_to_rosbags(tmp_path):
             "header": {"stamp": stamp(k), "frame_id": "world"}, "agent_id": "team1/leader", "step": k,
             "tracking_error": np.full(6, k * 1.0), "position_error": 0.5 * k,
             "reference_state": np.arange(9.0) + k, "error_state": np.zeros(15), "feedback": np.ones(2),
-            "compute_time_us": 3.0, "dropped_inputs": 0, "lost_inputs": 0, "missed_deadlines": 0}))
+            "compute_time_us": 3.0, "dropped_inputs": 0, "lost_inputs": 0, "stale_reference_steps": 0}))
         msgs.append(("/team1/leader/state", STATE, t, {
             "header": {"stamp": stamp(k), "frame_id": "world"}, "agent_id": "team1/leader", "team": 1,
             "index": 0, "role": 0, "step": k, "status": 0, "state": np.full(6, k + 0.25)}))

@@ -177,7 +177,7 @@ def test_restarted_leader_reference_agents_keep_the_last_reference_and_resume(tm
     assert s["completed"] and not s["failed"]
     run = load_run(bag)
     for a in run.agents.values():
-        assert a.missed_deadlines[-1] > 0                       # stale reference steps counted
+        assert a.stale_reference_steps[-1] > 0                       # stale reference steps counted
         assert np.all(np.diff(a.diag_step) >= 1)
         assert a.position_error[-1] < 0.2, a.agent_id           # resumed tracking
 

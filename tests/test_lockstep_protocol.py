@@ -132,7 +132,7 @@ def test_without_a_reference_the_controllers_use_the_latest_earlier_sample_and_c
         assert c.refs.latest_before(44 * sc.control_period).t == pytest.approx(30 * sc.control_period)
     assert sum(ns.host.misses.values()) == 0 and not ns.sim.failed
     diag = ns.bus.sent["/team1/follower1/diagnostics"]
-    assert diag[-1].missed_deadlines == 14 and diag[30].missed_deadlines == 0
+    assert diag[-1].stale_reference_steps == 14 and diag[30].stale_reference_steps == 0
 
 
 def test_lossy_links_drop_states_and_commands_reproducibly_and_count_them(tmp_path):

@@ -197,7 +197,7 @@ def synthetic_run(T=80.0, dt=0.05, teams=2, followers=2, step_gain=0.05, seed=0,
             diag_t=t, diag_step=step, tracking_error=til, position_error=np.linalg.norm(X[:, :2] - Xr[:, :2], axis=1),
             reference_state=Xr, error_state=np.hstack([Xr, til]), feedback=u,
             compute_time_us=np.full(n, 20.0), dropped_inputs=np.zeros(n, np.int64),
-            missed_deadlines=np.zeros(n, np.int64), injected_t=t, injected_step=step,
+            stale_reference_steps=np.zeros(n, np.int64), injected_t=t, injected_step=step,
             disturbance=rng.normal(0, math.sqrt(0.1), (n, 6)), coupling=0.01 * X * X.sum(axis=1, keepdims=True) / 6)
         offsets[aid] = off
         for j in range(1, followers + 1):
@@ -417,7 +417,7 @@ def write_mcap(run, path):
                     "header": hdr, "agent_id": aid, "step": st, "tracking_error": a.tracking_error[k],
                     "position_error": float(a.position_error[k]), "reference_state": a.reference_state[k],
                     "error_state": a.error_state[k], "feedback": a.feedback[k], "compute_time_us": 20.0,
-                    "dropped_inputs": 0, "missed_deadlines": 0}, ns)
+                    "dropped_inputs": 0, "stale_reference_steps": 0}, ns)
                 w.write(f"/{aid}/injected", {"header": hdr, "agent_id": aid, "step": st,
                                              "disturbance": a.disturbance[k], "coupling": a.coupling[k]}, ns)
 

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import yaml
 
-from hybrid_team_control.runtime.scenario import STATE_SIZE, load_scenario
+from hybrid_team_control.models.roles import STATE_SIZE
+from hybrid_team_control.runtime.scenario import load_scenario
 from hybrid_team_sim.plant import PlantSimulator
 
 PAPER = Path("ros_ws/src/hybrid_team_control/scenarios/paper.yaml")

@@ -75,7 +75,7 @@ def write_run(path, chunk_size=16 * 1024, compression=mcap_writer.DEFAULT_COMPRE
                     "tracking_error": val(i, kk, d["n"], "err"), "position_error": 0.01 * kk,
                     "reference_state": val(i, kk, 9, "ref"), "error_state": np.zeros(d["ne"]) + kk,
                     "feedback": -val(i, kk, d["nu"], "torque"), "compute_time_us": 12.5,
-                    "dropped_inputs": kk // 100, "missed_deadlines": 0}, t + 3_000_000 + j)
+                    "dropped_inputs": kk // 100, "stale_reference_steps": 0}, t + 3_000_000 + j)
             pending = []
     w.close()
     return w

@@ -90,7 +90,7 @@ def _messages(rng):
                         "reference_state": rng.normal(size=9), "error_state": rng.normal(size=ne),
                         "feedback": rng.normal(size=nu), "compute_time_us": float(rng.random() * 50),
                         "compute_cpu_us": float(rng.random() * 40), "dropped_inputs": int(k // 10),
-                        "lost_inputs": 0, "missed_deadlines": int(k % 3 == 0 and team_of[a] == 2)})
+                        "lost_inputs": 0, "stale_reference_steps": int(k % 3 == 0 and team_of[a] == 2)})
                 out.append((t + 3_000_000 + 10 * i + proc, "diagnostics", i, proc, diags))
     return out
 

@@ -2,4 +2,4 @@
 std_msgs/Header header
 string agent_id
 uint64 step                 # the step of the AgentState this command answers
-float64[] torque            # 2 wheel torques (leader) or 12 joint torques (follower)
+float64[] torque            # 2 wheel torques (leader) or 12 joint torques (follower) [N m]

@@ -11,4 +11,4 @@ uint16 index                # 0 for the leader, j = 1..N_i for followers
 uint8 role
 uint64 step                 # lock-step control step this state opens
 uint8 status                # STATUS_INTEGRATED, or STATUS_FROZEN from the step the plant stopped
-float64[] state             # X_0 in R^6 (23) or X_j in R^27 (24)
+float64[] state             # X_0 in R^6 (23) or X_j in R^27 (24) [m, rad, m/s, rad/s]

@@ -17,12 +17,13 @@ import time
 
 import numpy as np
 
+from hybrid_team_control.models.roles import TORQUE_SIZE
 from hybrid_team_control.runtime.agent_topics import Inbox, Outbox
 from hybrid_team_control.runtime.messages import T_CLOCK, Factory, vec
 from hybrid_team_control.runtime.node_set import simulator_count
 from hybrid_team_control.transport import qos
 
-from .plant import TORQUE_SIZE, PlantSimulator
+from .plant import PlantSimulator
 
 
 class SimulatorHost:

@@ -21,11 +21,11 @@ from hybrid_team_control.models import biped_kernels, tractor_trailer_kernels
 from hybrid_team_control.models.biped import Biped
 from hybrid_team_control.models.params import load_biped, load_tractor_trailer
 from hybrid_team_control.models.tractor_trailer import TractorTrailer
-from hybrid_team_control.runtime.scenario import CHANNELS, STATE_SIZE, Scenario
+from hybrid_team_control.models.roles import STATE_SIZE, TORQUE_SIZE
+from hybrid_team_control.runtime.scenario import CHANNELS, Scenario
 
 from . import plant_kernels
 
-TORQUE_SIZE = {"leader": 2, "follower": 12}
 
 
 def coupled_with(agent, other) -> bool:

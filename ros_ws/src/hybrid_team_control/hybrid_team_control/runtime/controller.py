@@ -21,10 +21,8 @@ from ..control import reference_kernels as rk
 from ..control.reference import N_R, ReferenceModel
 from ..models.biped import Biped
 from ..models.params import load_biped, load_tractor_trailer
+from ..models.roles import STATE_SIZE
 from ..models.tractor_trailer import TractorTrailer
-
-STATE_SIZE = {"leader": 6, "follower": 27}
-TORQUE_SIZE = {"leader": 2, "follower": 12}
 
 
 class BadInput(ValueError):

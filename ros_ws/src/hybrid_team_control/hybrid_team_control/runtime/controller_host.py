@@ -120,5 +120,5 @@ class ControllerHost:
                 position_error=out.position_error, reference_state=f.floats(out.reference_state),
                 error_state=f.floats(out.error_state), feedback=f.floats(out.feedback),
                 compute_time_us=out.compute_time_us, compute_cpu_us=out.compute_cpu_us,
-                dropped_inputs=dropped, lost_inputs=lost, missed_deadlines=stale))
+                dropped_inputs=dropped, lost_inputs=lost, stale_reference_steps=stale))
         self.diag_out.flush()

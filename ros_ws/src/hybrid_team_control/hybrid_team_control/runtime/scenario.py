@@ -37,7 +37,6 @@ DEFAULTS = {
 }
 CHANNELS = {"leader": {"velocity": slice(4, 6), "all": slice(0, 6)},
             "follower": {"velocity": slice(15, 27), "all": slice(0, 27)}}
-STATE_SIZE = {"leader": 6, "follower": 27}
 
 
 class ScenarioError(ValueError):

@@ -49,6 +49,9 @@ import numpy as np
 from .recorder import TEAM_TOPIC_TYPES, team_topic_kind
 from .run_data import AgentSeries, RunData
 
+# ControllerDiagnostics' count of stale-reference steps (recordings before issue 14 call it missed_deadlines)
+STALE_FIELD = "stale_reference_steps"
+
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 _FOOTER_LEN = 1 + 8 + 8 + 8 + 4                       # opcode, length, 2 offsets, crc
 _AGENT_TOPIC = re.compile(r"^/(?P<agent>.+)/(?P<kind>state|injected|command|diagnostics)$")
@@ -894,6 +897,9 @@ class _ColTable:
     def floats(self, name, default=None):
         return self.cols.column(self.prefix + (name,)).astype(float)
 
+    def has(self, name) -> bool:
+        return self.prefix + (name,) in self.cols.entries
+
     def rows(self, name):
         return self.cols.column(self.prefix + ((name,) if isinstance(name, str) else tuple(name))
                                 ).astype(float, copy=False)
@@ -929,6 +935,9 @@ class _ObjTable:
             return np.array([float(getattr(m, name)) for m in self.msgs], dtype=float)
         return np.array([float(getattr(m, name, default)) for m in self.msgs], dtype=float)
 
+    def has(self, name) -> bool:
+        return not self.msgs or hasattr(self.msgs[0], name)
+
     def rows(self, name):
         return [getattr(m, name) for m in self.msgs]
 
@@ -961,6 +970,9 @@ class _MergedTable:
 
     def ints(self, name, default=None):
         return self._cat([p.ints(name, default) for p in self.parts])
+
+    def has(self, name) -> bool:
+        return all(p.has(name) for p in self.parts)
 
     def floats(self, name, default=None):
         return self._cat([p.floats(name, default) for p in self.parts])
@@ -1467,7 +1479,7 @@ def _fill_tables(a: AgentSeries, kinds: dict, agent_id: str, dropped: dict) -> N
         a.compute_time_us = scalar(tab.floats("compute_time_us"))
         a.compute_cpu_us = scalar(tab.floats("compute_cpu_us", np.nan))        # older bags: NaN
         a.dropped_inputs = scalar(tab.ints("dropped_inputs"))
-        a.missed_deadlines = scalar(tab.ints("missed_deadlines"))
+        a.stale_reference_steps = scalar(tab.ints(STALE_FIELD if tab.has(STALE_FIELD) else "missed_deadlines"))
     b = block("injected", ["disturbance", "coupling"])
     if b:
         _, _, a.injected_step, a.injected_t, arr = b
@@ -1520,7 +1532,8 @@ def _fill(a: AgentSeries, kinds: dict, agent_id: str, dropped: dict) -> None:
         a.compute_time_us = np.array([float(m["compute_time_us"]) for m in ms], dtype=float)
         a.compute_cpu_us = np.array([float(m.get("compute_cpu_us", np.nan)) for m in ms], dtype=float)   # older bags: NaN
         a.dropped_inputs = np.array([int(m["dropped_inputs"]) for m in ms], dtype=np.int64)
-        a.missed_deadlines = np.array([int(m["missed_deadlines"]) for m in ms], dtype=np.int64)
+        a.stale_reference_steps = np.array([int(m.get(STALE_FIELD, m.get("missed_deadlines", 0))) for m in ms],
+                                           dtype=np.int64)
     b = block("injected", ["disturbance", "coupling"])
     if b:
         msgs, steps, t, keep, arr = b

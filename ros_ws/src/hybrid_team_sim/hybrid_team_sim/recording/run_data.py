@@ -46,7 +46,7 @@ class AgentSeries:
     compute_time_us: np.ndarray = field(default_factory=lambda: np.zeros(0))
     compute_cpu_us: np.ndarray = field(default_factory=lambda: np.zeros(0))
     dropped_inputs: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    missed_deadlines: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    stale_reference_steps: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     # /injected: v (6 / 27) and the coupling term (6 / 27)
     injected_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     injected_step: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
