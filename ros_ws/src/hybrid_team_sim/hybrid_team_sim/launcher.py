@@ -268,6 +268,12 @@ class Launch:
             self.log(f"launch: WARNING: the recording lacks samples the nodes published: {lost}")
         elif rec is not None and rec.get("error"):
             self.log(f"launch: WARNING: recording not verified: {rec['error']}")
+        elif rec is not None and rec["unverified"]:
+            self.log(f"launch: recording: nothing missing from the nodes that reported; not verified for "
+                     f"{', '.join(rec['unverified'])} (exited without reporting)")
+        elif rec is not None:
+            self.log(f"launch: recording complete: {sum(self.recorded.values())} samples on {len(self.recorded)} "
+                     f"topics, every one the nodes published")
         return {"summary": self.summary, "died": self.died, "interrupted": interrupted["flag"],
                 "signal": interrupted["signal"], "recording": rec,
                 "exit_codes": {p.name: p.popen.returncode for p in self.procs if p.popen},
