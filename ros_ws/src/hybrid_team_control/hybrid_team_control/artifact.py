@@ -58,8 +58,15 @@ def load_artifact(path: str | Path) -> dict:
     for key in REQUIRED:
         if key not in arrays:
             raise ArtifactError(f"{path}: gain artifact lacks '{key}'")
-    if int(arrays["format_version"]) != FORMAT_VERSION:
-        raise ArtifactError(f"{path}: format_version {int(arrays['format_version'])} != {FORMAT_VERSION}")
+    try:
+        version = arrays["format_version"].item()
+    except (ValueError, AttributeError):          # not a single value
+        version = None
+    if not isinstance(version, int) or isinstance(version, bool) or version != FORMAT_VERSION:
+        raise ArtifactError(f"{path}: format_version {version!r}: expected {FORMAT_VERSION}")
+    for key in ("model_hash", "design_kind", "agent_type"):
+        if key in arrays and (arrays[key].ndim != 0 or arrays[key].dtype.kind != "U"):
+            raise ArtifactError(f"{path}: {key}: expected one string")
     return arrays
 
 

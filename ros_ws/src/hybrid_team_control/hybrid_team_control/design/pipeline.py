@@ -10,8 +10,8 @@ The artifact layout is documented in design/gains/README.md.
 from __future__ import annotations
 
 import datetime as _dt
-import hashlib
 import json
+import math
 import platform
 import sys
 import time
@@ -46,9 +46,44 @@ def _log(msg: str) -> None:
 
 # ----------------------------------------------------------------------------- configuration
 def load_design(path: str | Path) -> dict:
-    """Read and validate a design YAML; every problem is a ValueError naming the file and key."""
+    """Read and validate a design YAML; every problem is a ValueError naming the file (and the key
+    where a check names it; a value of the wrong kind that no check names is refused as malformed)."""
     path = Path(path)
     cfg = load_yaml(path)
+    if not isinstance(cfg, dict):
+        raise ValueError(f"{path}: expected a mapping at the top level")
+    try:
+        _validate_design(cfg, path)
+    except ValueError as exc:
+        if str(path) in str(exc):
+            raise
+        raise ValueError(f"{path}: malformed value ({exc})") from None
+    except (TypeError, KeyError, IndexError, AttributeError, OverflowError) as exc:
+        raise ValueError(f"{path}: malformed value ({type(exc).__name__}: {exc})") from None
+    bad = _first_non_finite(cfg)
+    if bad is not None:
+        raise ValueError(f"{path}: {bad}: expected a finite number")
+    cfg["_path"] = str(path)
+    cfg["_text"] = path.read_text()
+    return cfg
+
+
+def _first_non_finite(d, where: str = ""):
+    """The key path of the first NaN/Inf (or |x| > 1e12) number in a nested config, else None."""
+    if isinstance(d, bool):
+        return None
+    if isinstance(d, (int, float)):
+        return None if math.isfinite(d) and abs(d) <= 1e12 else (where or "value")
+    items = d.items() if isinstance(d, dict) else enumerate(d) if isinstance(d, list) else ()
+    for k, v in items:
+        bad = _first_non_finite(v, f"{where}.{k}" if where and isinstance(k, str) else
+                                f"{where}[{k}]" if where else str(k))
+        if bad is not None:
+            return bad
+    return None
+
+
+def _validate_design(cfg: dict, path: Path) -> None:
     cfg.setdefault("tp", {})
     cfg.setdefault("h2", {})
     cfg.setdefault("roster", {"teams": 3, "followers_per_team": 6})
@@ -104,12 +139,11 @@ def load_design(path: str | Path) -> dict:
         raise ValueError(f"{path}: cutting_planes: expected true, false or {{n_init, add_per_round}}")
     if cfg["solver"] not in ("SCS", "CLARABEL", "CVXOPT", "auto"):
         raise ValueError(f"{path}: solver: expected SCS, CLARABEL or CVXOPT, got {cfg['solver']!r}")
+    if not isinstance(cfg["tp"], dict):
+        raise ValueError(f"{path}: tp: expected a mapping")
     unknown = set(cfg["tp"]) - {"hull", "sv_tol", "max_rank"}
     if unknown:
         raise ValueError(f"{path}: tp: unknown key '{sorted(unknown)[0]}'")
-    cfg["_path"] = str(path)
-    cfg["_text"] = path.read_text()
-    return cfg
 
 
 def _check_model_error_options(c: dict, n: int | None, where: str) -> None:
