@@ -272,9 +272,16 @@ def run_lockstep(node, sc, sim, host, wait_for_start: bool = False, summary_path
                       f"real-time factor {sim.t / max(el, 1e-9):.2f}, misses {sum(host.misses.values())})", flush=True)
     except KeyboardInterrupt:                  # rclpy's SIGINT outside spin_once: the run
         pass                                   # ends here and is still summarized
+    except Exception:                          # noqa: BLE001 - e.g. rclpy's "context is invalid" from a
+        if node.ok():                          # publish racing the SIGINT: a stop, summarized; any
+            raise                              # other error while running is a crash
     host.k, host.cut = sim.k, set()
-    if node.ok():
-        host.publish_states()                  # the final state
+    try:
+        if node.ok():
+            host.publish_states()              # the final state
+    except Exception:                          # noqa: BLE001 - as above: a stop racing the publish
+        if node.ok():
+            raise
     wall = time.perf_counter() - wall0
     summary = {"steps": sim.k, "t_end": sim.t, "wall_s": wall, "real_time_factor": sim.t / max(wall, 1e-9),
                "misses": host.misses, "dropped_commands": host.dropped, "link_drops": host.link_drops,
