@@ -148,6 +148,33 @@ def test_recorder_sigkill_leaves_a_readable_bag_and_report_works(tmp_path):
     assert (tmp_path / "rep" / "report.md").stat().st_size > 0
 
 
+
+def test_recorder_stalled_for_1_5_s_still_records_every_sample(tmp_path):
+    """A recorder that stops reading (SIGSTOP: what a GC pause or a slow disk does, longer) is
+    repaired from the writers' history once it reads again (transport.qos.STREAM, NOTES N38):
+    the launcher's published-vs-recorded check finds nothing missing, and the bag holds every
+    step of every agent."""
+    scen = _scenario(tmp_path, duration=4.0)
+    bag = tmp_path / "stall.mcap"
+    L, th, out = _start(tmp_path, scen, bag)
+    rec = next(p for p in L.procs if p.name == "recorder")
+    _wait(lambda: _sim_time(L) >= 1.0)
+    os.killpg(rec.popen.pid, signal.SIGSTOP)
+    try:
+        stalled_from = _sim_time(L)
+        time.sleep(1.5)
+        stalled_to = _sim_time(L)
+    finally:
+        os.killpg(rec.popen.pid, signal.SIGCONT)
+    th.join(300)
+    assert stalled_to - stalled_from >= 0.2, (stalled_from, stalled_to)   # the loop ran meanwhile
+    assert out["summary"]["completed"] and out["died"] == []
+    assert out["recording"]["complete"], out["recording"]
+    steps = out["summary"]["steps"]
+    states = _states(bag)
+    assert len(states) == 6
+    assert all(sorted(v) == list(range(steps + 1)) for v in states.values())
+
 def test_lossy_links_ten_percent_drops_still_converge(tmp_path):
     scen = _scenario(tmp_path, duration=8.0, links={"drop": 0.1}, lockstep={"timeout": 0.5})
     bag = tmp_path / "lossy.mcap"

@@ -506,7 +506,7 @@ def test_replayer_publishes_in_order_with_recorded_qos_and_clock(run_file):
                   clock_hz=100.0, now=ft.now, sleep=ft.sleep, linger_s=0)
     stats = rp.run()
     assert node.pubs["/formation/reference"].qos == qos.LATCHED
-    assert node.pubs["/team1/leader/state"].qos == qos.STATE
+    assert node.pubs["/team1/leader/state"].qos == qos.STREAM       # what the simulator offered
     assert node.pubs["/clock"].qos == qos.CLOCK_PUBLISHER
     data = [(t, m) for t, m in node.sent if t != "/clock"]
     assert [t for t, _ in data][:3] == ["/formation/reference", "/team1/leader/state", "/team1/leader/state"]

@@ -57,6 +57,12 @@ def both_runs(tmp_path_factory, module_backend):
     return out
 
 
+
+def test_both_recordings_are_complete(both_runs):
+    """What the comparisons below read is every sample published (launcher's check, N35/N38)."""
+    for topics, (res, _, _) in both_runs.items():
+        assert res["recording"]["complete"], (topics, res["recording"])
+
 def test_per_team_topics_are_arrays_on_the_wire(both_runs):
     _, bag, _ = both_runs["per_team"]
     with AnyReader([bag]) as reader:

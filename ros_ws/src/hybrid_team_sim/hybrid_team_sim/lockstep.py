@@ -50,8 +50,8 @@ class SimulatorHost:
         self.rtt_us = []               # state publish -> command arrival, wall [us]
         self.phase_s = dict.fromkeys(("publish_states", "wait_commands", "publish_injected", "integrate"), 0.0)
         ids, per_team = [a.agent_id for a in sim.agents], sim.sc.per_team_topics
-        self.state_out = Outbox(node, "state", ids, per_team, qos.STATE)
-        self.inj_out = Outbox(node, "injected", ids, per_team, qos.STATE)
+        self.state_out = Outbox(node, "state", ids, per_team, qos.STREAM)
+        self.inj_out = Outbox(node, "injected", ids, per_team, qos.STREAM)
         self.cmd_in = Inbox(node, "command", ids, per_team, qos.STATE, self.on_command)
         links = sim.sc.cfg["links"]
         self.drop_p = float(links["drop"])       # lossy links (issue 5, N25)
@@ -66,7 +66,7 @@ class SimulatorHost:
         # states it needs, not every other team's whole array (N27)
         ext, shared = sim.needs_external(), sim.needed_elsewhere()
         self.ext_in = Inbox(node, "state", ext, False, qos.STATE, self.on_external) if ext else None
-        self.shared_out = Outbox(node, "state", shared, False, qos.STATE) if per_team and shared else None
+        self.shared_out = Outbox(node, "state", shared, False, qos.STREAM) if per_team and shared else None
         self.shared_agents = [a for a in sim.agents if a.agent_id in shared]
 
     def check_foreign_sets(self) -> int:

@@ -36,8 +36,8 @@ class ControllerHost:
             self.ctrl[aid] = AgentController.create(aid, spec.role, spec.gains[gain_kind], scenario.control_period,
                                                     gait_params=scenario.gait_params)
         per_team = scenario.per_team_topics
-        self.cmd_out = Outbox(node, "command", agent_ids, per_team, qos.STATE)
-        self.diag_out = Outbox(node, "diagnostics", agent_ids, per_team, qos.STATE)
+        self.cmd_out = Outbox(node, "command", agent_ids, per_team, qos.STREAM)
+        self.diag_out = Outbox(node, "diagnostics", agent_ids, per_team, qos.STREAM)
         self.state_in = Inbox(node, "state", agent_ids, per_team, qos.STATE, self.on_state,
                               after_batch=self.retry)
         self.ref_sub = node.create_subscription(T_REF, "/formation/reference", self.on_reference, REFERENCE_QOS)

@@ -30,7 +30,15 @@ class QosProfile:
 STATE = QosProfile()                                                   # = rmw_qos_profile_default
 LATCHED = QosProfile(durability="transient_local", depth=1)            # /formation/reference
 CLOCK = QosProfile(reliability="best_effort", depth=1)                 # = rclcpp::ClockQoS (readers)
-CLOCK_PUBLISHER = QosProfile(depth=100)   # reliable: matches both; deep enough that a lost sample is resent (a recorder gets every step)
+# Writers of the per-step streams (/clock, states, commands, diagnostics, injected terms) keep
+# STREAM_DEPTH samples: a reader that stalls (the recorder: a GC pause, a slow disk, SIGSTOP) or
+# whose socket dropped a burst is repaired from this history instead of losing the samples, for
+# up to STREAM_DEPTH steps of stall (10 s of simulated time at 100 Hz; NOTES N38). A keep-last-10
+# writer, the ROS 2 default, lost 60-160 samples per topic to a 1.5 s recorder stall (both
+# backends) and one sample now and then on a loaded machine. Readers keep depth 10 (STATE).
+STREAM_DEPTH = 1000
+STREAM = QosProfile(depth=STREAM_DEPTH)
+CLOCK_PUBLISHER = QosProfile(depth=STREAM_DEPTH)   # reliable: matches reliable and best-effort readers
 
 
 def as_profile(qos) -> QosProfile:

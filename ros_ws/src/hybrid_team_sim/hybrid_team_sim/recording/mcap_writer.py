@@ -77,13 +77,13 @@ def qos_profile_yaml(reliability: str = "reliable", durability: str = "volatile"
 
 
 def default_qos_yaml(topic: str) -> str:
-    """The QoS our nodes offer on `topic`: transient-local (depth 1) for the formation reference,
-    keep-last 1 for /clock, ROS 2 default (reliable, volatile, keep-last 10) otherwise."""
-    if topic == "/formation/reference":
-        return qos_profile_yaml("reliable", "transient_local", "keep_last", 1)
-    if topic == "/clock":
-        return qos_profile_yaml("reliable", "volatile", "keep_last", 1)
-    return qos_profile_yaml("reliable", "volatile", "keep_last", 10)
+    """The QoS our nodes offer on `topic` (transport.qos): LATCHED (transient-local, depth 1) for
+    the formation reference, CLOCK_PUBLISHER for /clock, STREAM (reliable, volatile, keep-last
+    STREAM_DEPTH) for the per-step streams."""
+    from hybrid_team_control.transport import qos
+    p = (qos.LATCHED if topic == "/formation/reference" else
+         qos.CLOCK_PUBLISHER if topic == "/clock" else qos.STREAM)
+    return qos_profile_yaml(p.reliability, p.durability, p.history, p.depth)
 
 
 # ----------------------------------------------------------------------------------------------

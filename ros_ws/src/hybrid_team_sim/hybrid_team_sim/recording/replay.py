@@ -112,13 +112,13 @@ def qos_from_yaml(text: str, topic: str = ""):
     if topic == "/formation/reference" and not text:
         return qos.LATCHED
     if not text:
-        return qos.CLOCK_PUBLISHER if topic == CLOCK_TOPIC else qos.STATE
+        return qos.CLOCK_PUBLISHER if topic == CLOCK_TOPIC else qos.STREAM
     import yaml
     try:
         items = yaml.safe_load(text) or []
         item = items[0]
     except Exception:
-        return qos.STATE
+        return qos_from_yaml("", topic)
     ints = {"reliability": {1: "reliable", 2: "best_effort"},
             "durability": {1: "transient_local", 2: "volatile"},
             "history": {1: "keep_last", 2: "keep_all"}}
@@ -165,7 +165,8 @@ class Replayer:
     """Publish a ReplaySchedule through a transport node.
 
     `topic_qos`: topic -> QosProfile (default: from `qos_from_yaml` of the recorded metadata if
-    given in `recorded_qos`, else LATCHED for /formation/reference, STATE otherwise);
+    given in `recorded_qos`, else what our nodes offer: LATCHED for /formation/reference,
+    CLOCK_PUBLISHER for /clock, STREAM otherwise);
     `clock_hz`: publish /clock (rosgraph_msgs/Clock, recorded log time) at this rate while
     playing (None: off); `wait_matched_s`: before starting, wait up to this long until every
     publisher has `min_subscribers` matched subscriptions; `delay_s`: then wait this long (lets
