@@ -9,14 +9,26 @@ from hybrid_team_control.transport import node as node_mod
 # DDS domain ids 1-100: their RTPS ports (7400 + 250 d + ...) stay below Linux's ephemeral port
 # range (32768-60999), where an outgoing socket of anything else on the host could hold one (ids
 # 101-214 fall inside it); 0 is the default every other ROS 2 program on the host uses
-_POOL = range(1, 101)
+def _pool():
+    """Domain ids 1-100 (RTPS ports below Linux's ephemeral range), or $HYBRID_TEAM_TEST_DOMAINS
+    ("LO-HI") for a second session on the same host (e.g. experiments beside a CI run)."""
+    spec = os.environ.get("HYBRID_TEAM_TEST_DOMAINS", "1-100")
+    try:
+        lo, hi = (int(x) for x in spec.split("-"))
+        assert 0 <= lo <= hi <= 232
+    except (ValueError, AssertionError):
+        raise RuntimeError(f"HYBRID_TEAM_TEST_DOMAINS={spec!r}: expected LO-HI within 0-232") from None
+    return range(lo, hi + 1)
+
+
+_POOL = _pool()
 _DOMAIN_IDS = random.sample(_POOL, len(_POOL))
 _DRAWN = [0]
 
 
 def fresh_domain_id() -> int:
-    """A DDS domain id (1-100) that no earlier test of this session used, in random order (so
-    that two sessions on one host are unlikely to meet); the cycle starts again only after all 100
+    """A DDS domain id (of _POOL: 1-100) that no earlier test of this session used, in random order (so
+    that two sessions on one host are unlikely to meet); the cycle starts again only after all of them
     (the session summary says how many were drawn). Reusing one within a session can fail: a test's
     raw cyclonedds participant that the garbage collector has not yet deleted keeps its domain alive
     in this process, and the domain cannot then be created again with the localhost-only settings

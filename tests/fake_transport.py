@@ -59,8 +59,9 @@ class Bus:
 
 
 class FakePublisher:
-    def __init__(self, bus, topic):
-        self.bus, self.topic, self.published = bus, topic, 0
+    def __init__(self, bus, topic, node=None):
+        self.bus, self.topic, self.published, self.node = bus, topic, 0, node
+        self.alive = True              # its liveliness (a test "kills" the node: FakeNode.die)
 
     def publish(self, msg, timestamp=None):
         self.published += 1
@@ -81,6 +82,9 @@ class FakeSubscription:
     def matched_count(self) -> int:
         return len(self.bus.pubs[self.topic])
 
+    def alive_count(self) -> int:
+        return sum(p.alive for p in self.bus.pubs[self.topic])
+
 
 class FakeNode:
     backend = "fake"
@@ -95,12 +99,13 @@ class FakeNode:
         return cdr.message_class(msg_defs.normalize(type_name))
 
     def create_publisher(self, type_name, topic, qos=None):
-        p = FakePublisher(self.bus, topic)
+        p = FakePublisher(self.bus, topic, self)
         self.bus.pubs[topic].append(p)
         return p
 
     def create_subscription(self, type_name, topic, callback, qos=None, raw=False):
         s = FakeSubscription(self.bus, topic, callback)
+        s.node = self
         self.bus.subs[topic].append(s)
         return s
 
@@ -109,6 +114,19 @@ class FakeNode:
 
     def ok(self) -> bool:
         return self._ok
+
+    def die(self) -> None:
+        """What kill -9 does to a node: its loop and callbacks stop and, one liveliness lease
+        later, its writers are no longer alive (here at once)."""
+        self.loop.clear()
+        for subs in self.bus.subs.values():
+            for sub in subs:
+                if getattr(sub, "node", None) is self:
+                    sub.callback = lambda msg: None
+        for pubs in self.bus.pubs.values():
+            for pub in pubs:
+                if pub.node is self:
+                    pub.alive = False
 
     def get_logger(self):
         return _Logger(self.log)

@@ -106,21 +106,96 @@ def test_per_team_simulators_agree_with_one_simulator(tmp_path):
     assert worst < 1e-9, worst                 # stated tolerance; the arithmetic is the same
 
 
-def test_killed_follower_controller_misses_are_counted_and_a_restart_rejoins(tmp_path):
-    # while the controller is down every step waits `timeout` for its command, then holds the last
-    # torque: 0.5 s keeps the open-loop stretch to a few steps even if the restart takes seconds of
-    # wall time on a loaded machine (with 0.1 s, 3 s of restart are 0.3 s of held torque: the
-    # walking biped falls, as it would)
-    scen = _scenario(tmp_path, duration=8.0, lockstep={"timeout": 0.5})
+def _kill_at(L, name: str, at_sim_time: float) -> None:
+    proc = next(p for p in L.procs if p.name == name)
+    _wait(lambda: _sim_time(L) >= at_sim_time)
+    os.killpg(proc.popen.pid, signal.SIGKILL)
+
+
+def _status_by_step(bag: Path, topic: str) -> dict:
+    with AnyReader([bag]) as r:
+        return {int(m.step): int(m.status) for c, _, raw in r.messages() if c.topic == topic
+                for m in [r.deserialize(raw, c.msgtype)]}
+
+
+@pytest.fixture(scope="module")
+def no_fault_8s(tmp_path_factory):
+    """The 8 s reduced scenario without faults, per backend: the wall time and formation errors
+    the fault runs are held to."""
+    out = {}
+
+    def run(backend):
+        if backend not in out:
+            d = tmp_path_factory.mktemp(f"nofault_{backend}")
+            scen = _scenario(d, duration=8.0)
+            L, th, res = _start(d, scen, d / "base.mcap")
+            th.join(600)
+            assert res["summary"]["completed"] and res["died"] == []
+            out[backend] = (res, load_run(d / "base.mcap"))
+        return out[backend]
+    return run
+
+
+def test_a_killed_controller_is_not_waited_for_and_its_agent_gets_the_safe_input(tmp_path, each_backend, no_fault_8s):
+    """kill -9 of a follower's controller at 2 s with the scenario's 2 s lock-step timeout and no
+    respawn (N39): the simulator stops waiting for it once its liveliness lapses (0.5 s lease), so
+    the run takes at most 1.5x the no-fault wall time; no miss is counted; the agent's last torque
+    is held for failure.hold_steps, then it gets the safe input, both in the bag's AgentState.status;
+    every other agent's formation error stays within its no-fault value + 0.05 m."""
+    base, base_run = no_fault_8s(each_backend)
+    scen = _scenario(tmp_path, duration=8.0)
     bag = tmp_path / "kill.mcap"
     L, th, out = _start(tmp_path, scen, bag)
-    _kill_and_restart(L, "agent_controller_team1_follower1", at_sim_time=1.6, down_s=0.5)
+    _kill_at(L, "agent_controller_team1_follower1", 2.0)
     th.join(600)
     s = out["summary"]
     assert s["completed"] and not s["failed"]
-    assert s["misses"]["team1/follower1"] > 0                 # counted while it was down
+    assert ("agent_controller_team1_follower1", -9) in out["died"] and out["unrecovered"] == ["agent_controller_team1_follower1"]
+    assert sum(s["misses"].values()) == 0, s["misses"]
+    lost = s["lost_controllers"]
+    assert list(lost) == ["team1/follower1"] and lost["team1/follower1"]["events"] == 1
+    assert s["lost_at_end"] == ["team1/follower1"]
+    assert s["wall_s"] <= 1.5 * base["summary"]["wall_s"], (s["wall_s"], base["summary"]["wall_s"])
+    status = _status_by_step(bag, "/team1/follower1/state")
+    held = sorted(k for k, v in status.items() if v == 2)
+    fallback = sorted(k for k, v in status.items() if v == 3)
+    assert len(held) == 20 and fallback == list(range(held[-1] + 1, s["steps"] + 1))   # hold_steps 20, then safe
+    assert 200 <= held[0] <= 300 and all(v == 0 for k, v in status.items() if 0 < k < held[0])
+    assert lost["team1/follower1"]["steps"] == s["steps"] - held[0] + 1
+    run = load_run(bag)
+    for aid, a in run.agents.items():
+        if aid == "team1/follower1":
+            continue
+        b = base_run.agents[aid]
+        assert a.position_error.max() <= b.position_error.max() + 0.05, aid
+
+
+def test_a_respawned_controller_rejoins_and_the_launch_reports_it(tmp_path, each_backend):
+    """processes.respawn: the launcher restarts the killed controller after the backoff; the
+    simulator holds / falls back for its agent meanwhile and waits for it again once its writer is
+    alive; the agent is controlled again (statuses back to integrated, position error back down).
+    The formation moves at 0.03 m/s here: the run does not wait for the restart (2-4 s of wall time,
+    3-12 s simulated), and a follower left 1.2 m behind at the scenario's 0.15 m/s is outside the
+    region its gain is certified for and diverged after rejoining (NOTES N39, not done)."""
+    form = yaml.safe_load(SMALL.read_text())["formation"]
+    form["leader_path"]["speed"] = 0.03
+    scen = _scenario(tmp_path, duration=20.0, formation=form,
+                     processes={"respawn": {"enabled": True, "max_restarts": 2, "backoff": 0.5}})
+    bag = tmp_path / "respawn.mcap"
+    L, th, out = _start(tmp_path, scen, bag)
+    _kill_at(L, "agent_controller_team1_follower1", 1.6)
+    th.join(600)
+    s = out["summary"]
+    assert s["completed"] and not s["failed"]
+    assert ("agent_controller_team1_follower1", -9) in out["died"]
+    assert [(n, k) for n, k, _ in out["restarted"]] == [("agent_controller_team1_follower1", 1)]
+    assert out["unrecovered"] == []
+    assert s["lost_controllers"]["team1/follower1"]["events"] == 1 and s["lost_at_end"] == []
     assert all(v == 0 for k, v in s["misses"].items() if k != "team1/follower1")
-    assert ("agent_controller_team1_follower1", -9) in out["died"]   # reported
+    status = _status_by_step(bag, "/team1/follower1/state")
+    lost_steps = [k for k, v in status.items() if v in (2, 3)]
+    assert lost_steps and max(lost_steps) < s["steps"] - 200            # back well before the end
+    assert all(status[k] == 0 for k in range(max(lost_steps) + 1, s["steps"] + 1))
     run = load_run(bag)                                         # rosbags reads it (complete file)
     a = run.agents["team1/follower1"]
     gap = np.flatnonzero(np.diff(a.diag_step) > 1)

@@ -52,12 +52,13 @@ for n in order:                                       # the simulators exit one 
     out = h.on_exit(None, ctx) if callable(h.on_exit) else h.on_exit
     exits.append([a.reason for a in (out or []) if isinstance(a, Shutdown)])
 others = [[a.reason for a in by_target[id(n)].on_exit if isinstance(a, Shutdown)]
-          for n in nodes if n.executable != "plant_simulator"]
+          for n in nodes if n.executable != "plant_simulator" and id(n) in by_target]
 print(json.dumps({
     "declared": declared,
     "nodes": [{"package": n.package, "executable": n.executable, "name": n.name, "namespace": n.namespace,
                "parameters": n.parameters, "arguments": n.arguments, "kwargs": n.kwargs} for n in nodes],
     "handled": sorted(id(n) in by_target for n in nodes),
+    "unhandled": [n.name for n in nodes if id(n) not in by_target],
     "simulator_exits": exits, "other_exits": others,
     "heavy": [m for m in json.loads(sys.argv[4]) if m in sys.modules],
 }))
@@ -118,6 +119,28 @@ def test_the_launch_file_builds_the_launchers_node_set(tmp_path, processes):
     assert "simulation is over" in got["simulator_exits"][-1][0]
     # ... or as soon as any other node exits
     assert len(got["other_exits"]) == len(want) - sims and all(len(x) == 1 for x in got["other_exits"])
+
+
+def test_respawn_in_the_scenario_makes_launch_restart_the_controllers_and_the_reference(tmp_path):
+    """processes.respawn (N39): launch_ros respawns the controllers and leader_reference (delay =
+    backoff, at most max_restarts), and their exit no longer shuts the launch down; the simulator
+    and the recorder keep their handlers and are never respawned."""
+    scen = _scenario(tmp_path, agents_per_process=3, respawn={"enabled": True, "max_restarts": 4, "backoff": 0.5})
+    got = _run_launch_file(LAUNCH_DIR / "scenario.launch.py", {"scenario": str(scen), "record": str(tmp_path / "r.mcap")})
+    by_exe = {}
+    for n in got["nodes"]:
+        by_exe.setdefault(n["executable"], []).append(n)
+    for exe in ("agent_controller", "leader_reference"):
+        for n in by_exe[exe]:
+            assert (n["kwargs"]["respawn"], n["kwargs"]["respawn_delay"], n["kwargs"]["respawn_max_retries"]) == \
+                (True, 0.5, 4), n["name"]
+    for exe in ("plant_simulator", "recorder"):
+        assert all("respawn" not in n["kwargs"] for n in by_exe[exe]), exe
+    assert sorted(got["unhandled"]) == sorted(n["name"] for e in ("agent_controller", "leader_reference")
+                                              for n in by_exe[e])
+    assert len(got["other_exits"]) == len(by_exe["recorder"])     # the recorder's exit still ends it
+    off = _run_launch_file(LAUNCH_DIR / "scenario.launch.py", {"scenario": str(_scenario(tmp_path))})
+    assert all("respawn" not in n["kwargs"] for n in off["nodes"]) and off["unhandled"] == []
 
 
 def test_the_launch_file_defaults_to_rclpy_and_the_shipped_paper_scenario():

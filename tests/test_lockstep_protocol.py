@@ -167,3 +167,60 @@ def test_a_command_for_another_step_or_agent_is_not_used(tmp_path):
     assert list(ns.sim.U["team1/leader"]) != big
     assert np.all(np.isfinite(ns.sim.U["team1/leader"]))
     assert ns.host.dropped["team1/leader"] == 2                  # wrong agent id, NaN
+
+
+def test_a_dead_controller_is_not_waited_for_held_then_safe_input_then_taken_back(tmp_path):
+    """Liveliness (N39) on the in-memory bus: the process of team 1's controllers dies at step 10.
+    With a 30 s lock-step timeout the run goes on without waiting for it (no miss counted): the team's
+    agents hold their last torque for failure.hold_steps, then get the safe input, and the state
+    messages say so (AgentState.status); team 2 is waited for and controlled throughout. A
+    respawned controller process is waited for again and its commands are used."""
+    from hybrid_team_sim.lockstep import STATUS_FALLBACK, STATUS_HELD, STATUS_INTEGRATED
+    sc = _scenario(tmp_path, processes={"topics": "per_team", "agents_per_process": 3},
+                   failure={"hold_steps": 5, "fallback": "safe_input"})
+    ns = NodeSet(sc, 80)
+    ns.run(10)
+    team1 = sorted(a for a in sc.agent_ids if a.startswith("team1/"))
+    dead = ns.hosts[0]
+    assert sorted(dead.ctrl) == sorted(team1)
+    held = {a: ns.sim.U[a].copy() for a in team1}
+    dead.node.die()
+    t0 = __import__("time").monotonic()
+    ns.run(20)                                       # steps 10..29
+    assert __import__("time").monotonic() - t0 < 10.0                 # not 30 s per step
+    h = ns.host
+    assert sorted(h.lost) == team1 and all(h.lost[a] == 10 for a in team1)
+    assert sum(h.misses.values()) == 0
+    assert all(h.lost_events[a] == 1 and h.lost_steps[a] == 20 for a in team1)
+    assert all(h.lost_events[a] == 0 for a in sc.agent_ids if a not in team1)
+    states = {}
+    for arr in ns.bus.sent["/team1/states"]:
+        for m in arr.states:
+            states.setdefault(m.agent_id, {})[int(m.step)] = int(m.status)
+    for a in team1:
+        st = states[a]
+        assert all(st[k] == STATUS_INTEGRATED for k in range(1, 11)), a     # controlled up to step 10
+        assert all(st[k] == STATUS_HELD for k in range(11, 16)), a          # 5 steps held
+        assert all(st[k] == STATUS_FALLBACK for k in range(16, 30)), a      # then the safe input
+    for arr in ns.bus.sent["/team2/states"]:
+        assert all(int(m.status) == STATUS_INTEGRATED for m in arr.states if m.step > 0)
+    leader = "team1/leader"
+    assert not np.array_equal(ns.sim.U[leader], held[leader])             # the safe input, not the hold
+    np.testing.assert_allclose(ns.sim.U[leader], h.safe_input.torque("leader", ns.sim.X[leader]), rtol=0.5, atol=5.0)
+    assert abs(ns.sim.X[leader][4]) < abs(ns.states[leader][16][4]) + 1e-9  # braking
+    # respawn: a new process for team 1's agents (it gets the reference history, as the
+    # transient-local /formation/reference gives a late joiner)
+    node = ns.bus.node("agent_controllers_respawned")
+    new = ControllerHost(node, sc, team1, sc.gain_kind, 1.0)
+    node.loop.append(lambda: (new.retry() if new.pending else None,
+                              new.flush_diagnostics() if new.diag_queue else None))
+    for msg in ns.bus.sent["/formation/reference"]:
+        new.on_reference(msg)
+    ns.hosts[0] = new
+    n_cmd = len(ns.bus.sent["/team1/commands"])
+    ns.run(10)
+    assert h.lost == {} and all(h.lost_events[a] == 1 for a in team1)
+    assert len(ns.bus.sent["/team1/commands"]) > n_cmd
+    last = {m.agent_id: int(m.status) for m in ns.bus.sent["/team1/states"][-1].states}
+    assert all(last[a] == STATUS_INTEGRATED for a in team1)
+    assert sum(h.misses.values()) <= len(team1)      # at most the step it was first waited for again

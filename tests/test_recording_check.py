@@ -99,3 +99,28 @@ def test_nodes_count_what_they_publish(backend_name, monkeypatch, capsys):
         assert line.startswith("PUBLISHED ") and json.loads(line[10:]) == {"/count/a": 6, "/count/b": 0}
     finally:
         node.destroy()
+
+
+def test_an_incarnation_killed_before_reporting_stays_unverified_after_a_restart_reports(tmp_path):
+    """processes.respawn (N39): the counts of a restarted node are summed over its incarnations, and
+    one that was killed before it printed them leaves the check unverified for that node."""
+    import subprocess
+    L = _launch_with_lines({})
+    ctrl, sim, others = _names(L)
+    L.started, L.respawn = True, {"enabled": True, "max_restarts": 1, "backoff": 0.0}
+    p = next(q for q in L.procs if q.name == ctrl[0])
+    p.popen = subprocess.Popen(["false"])
+    p.popen.wait()
+    L._check_deaths()
+    assert L.died == [(ctrl[0], 1)] and p.restart_at is not None and L.unrecovered() == [ctrl[0]]
+    p.restart_at, p.restarts, p.reported = None, 1, False          # what _respawn_due does, without a process
+    lines = {n: ["PUBLISHED " + json.dumps({f"/{n}/command": 3})] for n in ctrl + sim + others}
+    lines["recorder"] = ["RECORDED " + json.dumps({f"/{n}/command": 3 for n in ctrl + sim + others})]
+    by_name = {q.name: q for q in L.procs}
+    for name, ls in lines.items():
+        L._reader(by_name[name], io.StringIO("".join(x + "\n" for x in ls)), False)
+    rec = L.recording_check()
+    assert rec["missing"] == {} and rec["unverified"] == [ctrl[0]] and rec["complete"] is False
+    assert L.unrecovered() == []
+    L._reader(p, io.StringIO("PUBLISHED " + json.dumps({f"/{ctrl[0]}/command": 2}) + "\n"), False)
+    assert L.published[ctrl[0]] == {f"/{ctrl[0]}/command": 5}      # summed over incarnations

@@ -81,12 +81,33 @@ def test_small_scenario_builds_the_agent_set(tmp_path):
     (lambda c: c.update(processes={"teams_per_simulator": 0}), "teams_per_simulator"),
     (lambda c: c.update(processes={"topics": "per_robot"}), "processes.topics"),
     (lambda c: c.update(processes={"batching": True}), "processes: unknown key 'batching'"),
+    (lambda c: c.update(processes={"respawn": {"enabled": "yes"}}), "processes.respawn.enabled"),
+    (lambda c: c.update(processes={"respawn": {"max_restarts": -1}}), "processes.respawn.max_restarts"),
+    (lambda c: c.update(processes={"respawn": {"backoff": float("inf")}}), "processes.respawn.backoff"),
+    (lambda c: c.update(processes={"respawn": {"delay": 1}}), "processes.respawn: unknown key 'delay'"),
+    (lambda c: c.update(processes={"respawn": [1]}), "processes.respawn: expected a mapping"),
+    (lambda c: c["lockstep"].update(liveliness_lease=0), "lockstep.liveliness_lease"),
+    (lambda c: c["lockstep"].update(liveliness_lease=3600), "lockstep.liveliness_lease"),
+    (lambda c: c.update(failure={"hold_steps": 2.5}), "failure.hold_steps"),
+    (lambda c: c.update(failure={"fallback": "stop"}), "failure.fallback"),
+    (lambda c: c.update(failure={"retries": 1}), "failure: unknown key 'retries'"),
 ])
 def test_bad_scenarios_are_refused_with_file_and_key(tmp_path, mutate, match):
     p = _write(tmp_path, mutate)
     with pytest.raises(ScenarioError, match=match) as exc:
         load_scenario(p)
     assert str(p) in str(exc.value)
+
+
+def test_failure_policy_and_respawn_defaults_and_partial_sections(tmp_path):
+    sc = load_scenario(_write(tmp_path, lambda c: None))
+    assert sc.cfg["failure"] == {"hold_steps": 20, "fallback": "safe_input"}
+    assert sc.respawn == {"enabled": False, "max_restarts": 3, "backoff": 1.0}
+    assert sc.cfg["lockstep"]["liveliness_lease"] == 0.5
+    sc = load_scenario(_write(tmp_path, lambda c: c.update(processes={"respawn": {"enabled": True}})))
+    assert sc.respawn == {"enabled": True, "max_restarts": 3, "backoff": 1.0}     # the rest defaulted
+    w, r = sc.command_qos(writer=True), sc.command_qos(writer=False)
+    assert w.liveliness_lease == r.liveliness_lease == 0.5 and w.depth == 1000 and r.depth == 10
 
 
 def test_malformed_yaml_and_missing_file(tmp_path):

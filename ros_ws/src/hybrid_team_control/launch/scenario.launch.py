@@ -8,7 +8,10 @@ Start: there is no start signal under ros2 launch; the plant simulator steps onl
 endpoint it needs is matched (controllers, recorder), and a controller creates its endpoints only
 after its compiled kernels are warm, so matched means ready. End: when every plant simulator has
 exited (the run is over) the launch shuts down (SIGINT to every node: the recorder closes its
-MCAP); any other node exiting (a refused gain file, a crash) shuts it down too, with the reason.
+MCAP); any other node exiting (a refused gain file, a crash) shuts it down too, with the reason,
+except the controllers and leader_reference under `processes.respawn: {enabled: true}`, which
+launch restarts (respawn_delay = backoff, at most max_restarts times; the simulator does not wait
+for a dead controller's agents meanwhile, N39).
 
 Light on purpose: this file and what it imports (runtime.node_set, runtime.scenario without the
 gain check; no numba, LMI, rclpy or DDS). The gain files are checked by each node at its start.
@@ -37,9 +40,16 @@ def node_actions(path: str, record, gain_kind, backend: str) -> list:
     sc = load_scenario(path, check_gain_files=False)      # a malformed scenario is refused here
     specs = node_set(sc, path, record or None, gain_kind or None, wait_for_start=False)
     env = {"HYBRID_TEAM_BACKEND": backend} if backend else {}
+    rs = sc.respawn                  # processes.respawn: launch's own respawn (a fixed delay)
+
+    def respawn(spec) -> dict:
+        if not (rs["enabled"] and spec.respawnable):
+            return {}
+        return {"respawn": True, "respawn_delay": float(rs["backoff"]),
+                "respawn_max_retries": int(rs["max_restarts"])}
     nodes = [Node(package=s.package, executable=s.executable, name=s.name, namespace=s.namespace,
                   parameters=[dict(s.parameters)], arguments=list(s.arguments), output="screen",
-                  additional_env=env)
+                  additional_env=env, **respawn(s))
              for s in specs]
     sims = [n for n, s in zip(nodes, specs) if s.executable == "plant_simulator"]
     left = {id(n) for n in sims}
@@ -55,7 +65,7 @@ def node_actions(path: str, record, gain_kind, backend: str) -> list:
         for n in sims]
     handlers += [RegisterEventHandler(OnProcessExit(
         target_action=n, on_exit=[Shutdown(reason=f"node {s.name} exited before the simulation ended")]))
-        for n, s in zip(nodes, specs) if s.executable != "plant_simulator"]
+        for n, s in zip(nodes, specs) if s.executable != "plant_simulator" and not respawn(s)]
     return nodes + handlers
 
 

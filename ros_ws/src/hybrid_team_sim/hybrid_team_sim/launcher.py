@@ -4,7 +4,8 @@ processes over DDS, without ROS 2 — the same set the ROS 2 launch file builds 
 Order: the plant simulator (waits for a go), recorder, leader_reference and the agent controllers
 (`processes.agents_per_process` per process); every node prints READY once its endpoints are
 matched; only then the simulator gets 'start' (no start-up race). A node that dies is reported
-(the lock-step simulator holds its last command and counts misses); at the end, or on SIGINT,
+(the simulator stops waiting for its agents once their liveliness lapses, N39) and, under
+`processes.respawn`, a controller or leader_reference is restarted; at the end, or on SIGINT,
 SIGTERM or SIGHUP to the launcher, every process is stopped with SIGINT (the recorder closes its
 MCAP), then SIGKILL after a grace period.
 """
@@ -21,7 +22,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from hybrid_team_control.runtime.node_set import node_set
+from hybrid_team_control.runtime.node_set import RESPAWNABLE, node_set
 from hybrid_team_control.runtime.scenario import Scenario, ScenarioError, load_scenario
 
 PY = sys.executable
@@ -38,6 +39,9 @@ class Proc:
     lines: list = field(default_factory=list)
     reported: bool = False
     expected_exit: bool = False
+    counted: bool = False          # this incarnation printed its PUBLISHED line
+    restarts: int = 0
+    restart_at: float | None = None
 
 
 def node_commands(sc: Scenario, scenario_file: str, record: str | None, gain_kind: str | None = None) -> list:
@@ -94,6 +98,10 @@ class Launch:
         self.published = {}            # process -> {topic: samples written} (its PUBLISHED line)
         self.recorded = None           # the recorder's {topic: samples received} (RECORDED line)
         self.died = []
+        self.respawn = sc.respawn                  # processes.respawn (N39)
+        self.started = False           # the simulators got 'start'
+        self.restarted = []            # (process, restart number, wall s after the death)
+        self.silent_runs = []          # incarnations that died without their PUBLISHED line
         self.stop_requested = threading.Event()    # `request_stop()`: end the run as a signal would
 
     @property
@@ -105,7 +113,7 @@ class Launch:
         if len(self.summaries) == 1:
             return next(iter(self.summaries.values()))
         worst = dict(min(self.summaries.values(), key=lambda s: s.get("real_time_factor", 0.0)))
-        for key in ("misses", "dropped_commands", "link_drops", "failed"):
+        for key in ("misses", "dropped_commands", "link_drops", "failed", "lost_controllers"):
             merged = {}
             for s in self.summaries.values():
                 merged.update(s.get(key) or {})
@@ -136,8 +144,11 @@ class Launch:
                     continue
                 if key == "RECORDED":
                     self.recorded = counts
-                else:
-                    self.published[p.name] = counts
+                elif isinstance(counts, dict):      # summed over a respawned node's incarnations
+                    acc = self.published.setdefault(p.name, {})
+                    for topic, n in counts.items():
+                        acc[topic] = acc.get(topic, 0) + n
+                    p.counted = True
             elif any(p.name.startswith(x) for x in self.echo_prefixes) or is_err and "Traceback" in line:
                 self.log(f"[{p.name}] {line}")
         stream.close()
@@ -159,8 +170,33 @@ class Launch:
                     continue
                 p.reported = True
                 self.died.append((p.name, p.popen.returncode))
+                if not p.counted:
+                    self.silent_runs.append(p.name if not p.restarts else f"{p.name} (restart {p.restarts})")
                 tail = "\n    ".join(p.lines[-8:])
                 self.log(f"launch: node {p.name} died (exit {p.popen.returncode})" + (f":\n    {tail}" if tail else ""))
+                rs = self.respawn
+                if self.started and rs["enabled"] and p.executable in RESPAWNABLE:
+                    if p.restarts < rs["max_restarts"]:
+                        delay = float(rs["backoff"]) * 2 ** p.restarts
+                        p.restart_at = time.monotonic() + delay
+                        self.log(f"launch: restarting {p.name} in {delay:.1f} s "
+                                 f"(restart {p.restarts + 1} of at most {rs['max_restarts']})")
+                    else:
+                        self.log(f"launch: {p.name} not restarted: it died {p.restarts + 1} times "
+                                 f"(processes.respawn.max_restarts {rs['max_restarts']})")
+
+    def _respawn_due(self):
+        """Start again the dead processes whose backoff has passed (same command line)."""
+        now = time.monotonic()
+        for p in self.procs:
+            if p.restart_at is not None and now >= p.restart_at:
+                waited = now - p.restart_at
+                p.restart_at, p.reported, p.counted = None, False, False
+                p.restarts += 1
+                p.ready.clear()
+                self._start(p)
+                self.restarted.append((p.name, p.restarts, round(waited, 3)))
+                self.log(f"launch: restarted {p.name} (restart {p.restarts})")
 
     def stop(self, grace: float = 5.0):
         """SIGINT to every node, the recorder last: the publishers first flush what they still
@@ -193,6 +229,7 @@ class Launch:
         if not any(p.name == "recorder" for p in self.procs):
             return None
         silent = [p.name for p in self.procs if p.name != "recorder" and p.name not in self.published]
+        silent += [n for n in self.silent_runs if n not in silent]
         if self.recorded is None:
             return {"complete": False, "missing": {}, "unverified": silent,
                     "error": "the recorder reported no counts (killed or failed)"}
@@ -203,6 +240,10 @@ class Launch:
         missing = {t: published[t] - n for t, n in sorted(self.recorded.items())
                    if t in published and published[t] > n}
         return {"complete": not missing and not silent, "missing": missing, "unverified": silent}
+
+    def unrecovered(self) -> list:
+        """Processes that died during the run and were not running again at its end."""
+        return [p.name for p in self.procs if p.reported]      # its last incarnation died
 
     def request_stop(self) -> None:
         """Stop a running `run()` from another thread, as SIGINT to the launcher would."""
@@ -219,6 +260,7 @@ class Launch:
             if self.stop_requested.is_set() and not interrupted["flag"]:
                 interrupted.update(flag=True, signal="request_stop")
             return interrupted["flag"]
+        self.started = False
         main_thread = threading.current_thread() is threading.main_thread()
         # SIGINT (Ctrl-C), SIGTERM (timeout, systemd, docker stop, CI runners) and SIGHUP (a closed
         # terminal) all stop the node set the same way: every node gets SIGINT, the recorder
@@ -243,12 +285,16 @@ class Launch:
             for p in sims:
                 p.popen.stdin.write("start\n")
                 p.popen.stdin.flush()
+            self.started = True
             while any(p.popen.poll() is None for p in sims):
                 if stopping():
                     self.log(f"launch: interrupted ({interrupted['signal']}); stopping all nodes")
                     break
                 self._check_deaths()
+                self._respawn_due()
                 time.sleep(0.05)
+            for p in self.procs:
+                p.restart_at = None                  # the run is over: no more restarts
             for p in sims:
                 p.expected_exit = p.popen.poll() is not None and p.popen.returncode == 0
             self._check_deaths()
@@ -274,7 +320,8 @@ class Launch:
         elif rec is not None:
             self.log(f"launch: recording complete: {sum(self.recorded.values())} samples on {len(self.recorded)} "
                      f"topics, every one the nodes published")
-        return {"summary": self.summary, "died": self.died, "interrupted": interrupted["flag"],
+        return {"summary": self.summary, "died": self.died, "restarted": self.restarted,
+                "unrecovered": self.unrecovered(), "interrupted": interrupted["flag"],
                 "signal": interrupted["signal"], "recording": rec,
                 "exit_codes": {p.name: p.popen.returncode for p in self.procs if p.popen},
                 "output_tails": {p.name: list(p.lines[-30:]) for p in self.procs}}
@@ -365,9 +412,12 @@ def main(argv=None) -> int:
     s = res["summary"] or {}
     print(f"launch: done: {s.get('steps', 0)} steps, real-time factor {s.get('real_time_factor', 0):.2f}, "
           f"misses {sum((s.get('misses') or {}).values())}, died {res['died'] or 'none'}"
+          + (f", restarted {[(n, k) for n, k, _ in res['restarted']]}" if res["restarted"] else "")
           + (f"; recorded {res['record']}" if res["record"] else ""))
+    for aid, v in sorted((s.get("lost_controllers") or {}).items()):
+        print(f"launch: {aid}: controller lost {v['events']} time(s), {v['steps']} steps not under control")
     if res.get("signal"):
         print(f"hybrid-team launch: stopped by {res['signal']} at step {s.get('steps', 0)}; every node stopped"
               + (f", {res['record']} closed" if res["record"] else ""), file=sys.stderr)
         return 128 + int(getattr(signal, res["signal"]))
-    return 0 if s.get("completed") and not res["died"] else 1
+    return 0 if s.get("completed") and not res["unrecovered"] else 1

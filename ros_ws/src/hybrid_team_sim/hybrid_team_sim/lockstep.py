@@ -4,8 +4,10 @@
 Each step k: publish /clock t_k and every agent's state (step k); wait for every agent's command of
 step k (lock-step: up to `lockstep.timeout`, then the last command is held and the miss counted;
 free-running: until the step's wall-clock deadline); publish the injected terms; integrate to
-t_k+1. Lossy links drop a state or a command with probability `links.drop` (seeded per agent). With
-a per-team split, the states of coupled agents simulated elsewhere come from their /state topics.
+t_k+1. An agent whose controller lost its liveliness (N39) is not waited for: its last torque is
+held for failure.hold_steps, then it gets the fallback input, until its controller is back. Lossy
+links drop a state or a command with probability `links.drop` (seeded per agent). With a per-team
+split, the states of coupled agents simulated elsewhere come from their /state topics.
 One node set per domain (N35): /clock publishers beyond the set's simulators are detected.
 """
 from __future__ import annotations
@@ -23,7 +25,11 @@ from hybrid_team_control.runtime.messages import T_CLOCK, Factory, vec
 from hybrid_team_control.runtime.node_set import simulator_count
 from hybrid_team_control.transport import qos
 
+from .fallback import SafeInput
 from .plant import PlantSimulator
+
+# AgentState.status (hybrid_team_msgs/msg/AgentState.msg): how the agent got to the published state
+STATUS_INTEGRATED, STATUS_FROZEN, STATUS_HELD, STATUS_FALLBACK = 0, 1, 2, 3
 
 
 class SimulatorHost:
@@ -52,7 +58,20 @@ class SimulatorHost:
         ids, per_team = [a.agent_id for a in sim.agents], sim.sc.per_team_topics
         self.state_out = Outbox(node, "state", ids, per_team, qos.STREAM)
         self.inj_out = Outbox(node, "injected", ids, per_team, qos.STREAM)
-        self.cmd_in = Inbox(node, "command", ids, per_team, qos.STATE, self.on_command)
+        self.cmd_in = Inbox(node, "command", ids, per_team, sim.sc.command_qos(writer=False), self.on_command)
+        # liveliness (N39): per command subscription the most writers seen alive; fewer now means a
+        # controller process is gone, and its agents that have not answered are not waited for
+        self.peak_alive = [0] * len(self.cmd_in.sub_agents)
+        self.next_liveliness_check = 0.0
+        fl = sim.sc.cfg["failure"]
+        self.hold_steps, self.fallback_kind = int(fl["hold_steps"]), fl["fallback"]
+        self.safe_input = SafeInput()
+        self.lost = {}                 # agent -> step its controller was found gone
+        self.lost_events = {a.agent_id: 0 for a in sim.agents}
+        self.lost_steps = {a.agent_id: 0 for a in sim.agents}     # steps not under control
+        self.input_status = {a.agent_id: STATUS_INTEGRATED for a in sim.agents}
+        self.step_t0 = time.perf_counter()
+        self.grace = 0.1               # s after the states: an agent of a degraded topic that has not answered is lost
         links = sim.sc.cfg["links"]
         self.drop_p = float(links["drop"])       # lossy links (issue 5, N25)
         self.link_rng = {a.agent_id: np.random.default_rng([int(sim.sc.cfg["seed"]), a.team, a.index,
@@ -92,6 +111,8 @@ class SimulatorHost:
         except (ValueError, TypeError):
             self.dropped[aid] += 1
             return
+        if aid in self.lost:
+            self.take_back(aid)          # it answers: its controller is back
         if aid in self.cut:
             return                      # its state was lost on the link: no command this step
         if self.drop_p and self.link_rng[aid].random() < self.drop_p:
@@ -101,6 +122,35 @@ class SimulatorHost:
         if int(msg.step) == self.k and aid not in self.cmd:
             self.cmd[aid] = U
             self.rtt_us.append((time.perf_counter() - self.t_published.get(aid, 0.0)) * 1e6)
+
+    def check_liveliness(self, final: bool = False) -> None:
+        """Mark lost the agents of a command subscription with fewer live writers than it had, that
+        have not answered this step within `grace` of the states (`final`: the step's wait is over);
+        take back the agents of one whose live writers are as many again (N39)."""
+        now = time.perf_counter()
+        for i, alive in enumerate(self.cmd_in.alive_counts()):
+            agents = self.cmd_in.sub_agents[i]
+            if alive >= self.peak_alive[i]:
+                self.peak_alive[i] = alive
+                for aid in agents:
+                    if aid in self.lost:
+                        self.take_back(aid)
+            elif final or now - self.step_t0 >= self.grace:
+                for aid in agents:
+                    if aid not in self.lost and aid not in self.cmd and aid not in self.cut:
+                        self.lose(aid, f"{self.peak_alive[i] - alive} of {self.peak_alive[i]} command writers "
+                                       f"on its topic lost liveliness")
+
+    def lose(self, aid: str, why: str) -> None:
+        self.lost[aid] = self.k
+        self.lost_events[aid] += 1
+        self.node.get_logger().warning(
+            f"{aid}: controller lost at step {self.k} ({why}); not waited for, its last torque held for "
+            f"{self.hold_steps} steps, then {'the safe input' if self.fallback_kind == 'safe_input' else 'still held'}")
+
+    def take_back(self, aid: str) -> None:
+        k0 = self.lost.pop(aid)
+        self.node.get_logger().info(f"{aid}: controller back at step {self.k} (lost for {self.k - k0} steps); waited for again")
 
     def on_external(self, aid: str, msg) -> None:
         """A coupled agent simulated by another process: its state by step (the other simulator
@@ -116,7 +166,8 @@ class SimulatorHost:
         """The AgentState of agent `a` at the current step."""
         f, sim = self.f, self.sim
         return f.State(header=f.header(sim.t), agent_id=a.agent_id, team=a.team, index=a.index,
-                       role=0 if a.role == "leader" else 1, step=sim.k, status=int(a.agent_id in sim.failed),
+                       role=0 if a.role == "leader" else 1, step=sim.k,
+                       status=STATUS_FROZEN if a.agent_id in sim.failed else self.input_status[a.agent_id],
                        state=f.floats(sim.X[a.agent_id]))
 
     def publish_states(self) -> None:
@@ -143,6 +194,7 @@ class SimulatorHost:
         the step's wall-clock deadline and hold whatever did not arrive (a deadline miss)."""
         sim = self.sim
         self.k = sim.k
+        self.grace = min(0.1, timeout)
         self.cmd = {}
         self.cut = set()
         if self.drop_p:
@@ -152,17 +204,22 @@ class SimulatorHost:
                     self.link_drops[a.agent_id] += 1
         t0 = time.perf_counter()
         self.publish_states()
-        t1 = time.perf_counter()
-        want = len(sim.agents)
+        t1 = self.step_t0 = time.perf_counter()
+        agents = [a.agent_id for a in sim.agents]
         need_ext = sim.needs_external()
         exo, queue = None, []
         if not need_ext:   # the exogenous terms need only the states at t_k: published while the controllers work
             exo, queue = self.injected()
         t_inj = time.perf_counter() - t1
         deadline = time.monotonic() + timeout if wall_deadline is None else wall_deadline
+        cmd, cut, lost = self.cmd, self.cut, self.lost
         def complete():
-            return len(self.cmd) + len(self.cut - set(self.cmd)) >= want and all(sim.k in self.ext.get(e, {}) for e in need_ext)
+            return (all(a in cmd or a in cut or a in lost for a in agents)
+                    and all(sim.k in self.ext.get(e, {}) for e in need_ext))
         while not complete() and time.monotonic() < deadline and self.node.ok():
+            if time.perf_counter() >= self.next_liveliness_check:
+                self.next_liveliness_check = time.perf_counter() + 0.01
+                self.check_liveliness()
             if queue:                  # commands that are in first, then a few ground-truth messages
                 self.node.spin_once(0.0)
                 for aid, msg in queue[:3]:
@@ -172,14 +229,28 @@ class SimulatorHost:
                     self.inj_out.flush()
             else:
                 self.node.spin_once(min(0.05, max(0.0, deadline - time.monotonic())))
+        if not complete():              # timed out, or the real-time deadline: a lapsed writer's agents
+            self.check_liveliness(final=True)           # are lost, not missed
         for aid, msg in queue:
             self.inj_out.put(aid, msg)
         self.inj_out.flush()
         for a in sim.agents:
-            if a.agent_id in self.cmd:
-                sim.set_command(a.agent_id, self.cmd[a.agent_id])
-            elif a.agent_id not in self.cut:
-                self.misses[a.agent_id] += 1           # hold the last command (timeout)
+            aid = a.agent_id
+            if aid in self.cmd:
+                sim.set_command(aid, self.cmd[aid])
+                self.input_status[aid] = STATUS_INTEGRATED
+            elif aid in self.lost:                     # controller gone (N39): the failure policy
+                self.lost_steps[aid] += 1
+                if sim.k - self.lost[aid] >= self.hold_steps and self.fallback_kind == "safe_input":
+                    sim.set_command(aid, self.safe_input.torque(a.role, sim.X[aid]))
+                    self.input_status[aid] = STATUS_FALLBACK
+                else:
+                    self.input_status[aid] = STATUS_HELD
+            elif aid not in self.cut:
+                self.misses[aid] += 1                  # hold the last command (timeout)
+                self.input_status[aid] = STATUS_HELD
+            else:
+                self.input_status[aid] = STATUS_HELD   # lost on the link: held
         for e in need_ext:
             by_step = self.ext.get(e, {})
             if sim.k in by_step:
@@ -287,6 +358,9 @@ def run_lockstep(node, sc, sim, host, wait_for_start: bool = False, summary_path
                "misses": host.misses, "dropped_commands": host.dropped, "link_drops": host.link_drops,
                "external_state_misses": host.ext_misses, "foreign_commands": host.foreign_commands,
                "foreign_clock_publishers": host.foreign_clock_writers,
+               "lost_controllers": {a: {"events": n, "steps": host.lost_steps[a]}
+                                    for a, n in host.lost_events.items() if n},
+               "lost_at_end": sorted(host.lost),
                "failed": sim.failed, "topics": sc.cfg["processes"]["topics"],
                "completed": sim.k >= n, "mode": ls["mode"],
                "step_phase_us": {k: 1e6 * v / max(sim.k, 1) for k, v in host.phase_s.items()},

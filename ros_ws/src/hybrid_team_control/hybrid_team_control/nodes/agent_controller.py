@@ -3,7 +3,8 @@ in one process with --agents a,b,c). Thin shell around runtime.controller.AgentC
 
 Subscribes /<agent>/state and /formation/reference; publishes /<agent>/command and
 /<agent>/diagnostics (processes.topics: per_team — /team<i>/states, /team<i>/commands and
-/team<i>/diagnostics, one array per team and step; NOTES N27). Parameters: scenario (file), agent_id or agents (comma list), gain_kind.
+/team<i>/diagnostics, one array per team and step; NOTES N27). Parameters: scenario (file), agent_id or agents (comma list), gain_kind;
+extra_compute_s (a delay added to every control step: overload tests, bench/overload.py).
 """
 from __future__ import annotations
 
@@ -49,8 +50,11 @@ def main(argv=None) -> int:
         if "leader" in roles:
             from ..control.leader_kernels import warm_up as warm_up_leader
             warm_up_leader()
+        extra = float(node.param("extra_compute_s"))
+        if not 0.0 <= extra <= 10.0:
+            raise ScenarioError(f"extra_compute_s {extra!r}: expected 0 to 10 s")
         host = ControllerHost(node, sc, ids, kind, pending_timeout=float(sc.cfg["lockstep"]["timeout"]) / 2,
-                              diagnostics_readers=readers)
+                              diagnostics_readers=readers, extra_compute_s=extra)
     except (ScenarioError, ValueError, KeyError) as exc:
         print(f"agent_controller: error: {exc}", file=sys.stderr)
         node.destroy()

@@ -108,16 +108,18 @@ class Inbox:
         msg_type, _, array_type, field = KINDS[kind]
         self.callback, self.after_batch = callback, after_batch or (lambda: None)
         self.foreign = 0
-        self.subs = []
+        self.subs, self.sub_agents = [], []      # subscription i carries the agents sub_agents[i]
         if per_team:
             for i in sorted({team_of(a) for a in agent_ids}):
                 wanted_i = {a for a in agent_ids if team_of(a) == i}      # an element on the wrong team's topic is foreign
                 self.subs.append(node.create_subscription(
                     array_type, f"/team{i}/{field}", lambda m, f=field, w=wanted_i: self._on_array(getattr(m, f), w), qos))
+                self.sub_agents.append(tuple(a for a in agent_ids if team_of(a) == i))
         else:
             for a in agent_ids:
                 self.subs.append(node.create_subscription(
                     msg_type, topic_of(kind, a, False), lambda m, a=a: self._on_one(a, m), qos))
+                self.sub_agents.append((a,))
 
     def _on_one(self, agent_id, msg) -> None:
         self.callback(agent_id, msg)
@@ -135,3 +137,7 @@ class Inbox:
 
     def matched(self) -> bool:
         return all(s.matched_count() >= 1 for s in self.subs)
+
+    def alive_counts(self) -> list:
+        """Per subscription (in `sub_agents` order): its writers whose liveliness is asserted."""
+        return [s.alive_count() for s in self.subs]

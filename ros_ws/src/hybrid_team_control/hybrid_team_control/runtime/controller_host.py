@@ -23,8 +23,10 @@ from .messages import REFERENCE_QOS, T_REF, Factory, finite_time, vec
 class ControllerHost:
     """The agent controllers of one process and their topics (per agent or per team, N27)."""
 
-    def __init__(self, node, scenario, agent_ids, gain_kind, pending_timeout, diagnostics_readers: int = 0):
+    def __init__(self, node, scenario, agent_ids, gain_kind, pending_timeout, diagnostics_readers: int = 0,
+                 extra_compute_s: float = 0.0):
         self.node, self.f = node, Factory(node)
+        self.extra_compute_s = float(extra_compute_s)     # injected per step (overload tests)
         self.pending_timeout = pending_timeout
         self.diagnostics_readers = diagnostics_readers     # e.g. the launched recorder: matched before READY
         self.failures = 0
@@ -36,7 +38,7 @@ class ControllerHost:
             self.ctrl[aid] = AgentController.create(aid, spec.role, spec.gains[gain_kind], scenario.control_period,
                                                     gait_params=scenario.gait_params)
         per_team = scenario.per_team_topics
-        self.cmd_out = Outbox(node, "command", agent_ids, per_team, qos.STREAM)
+        self.cmd_out = Outbox(node, "command", agent_ids, per_team, scenario.command_qos(writer=True))   # liveliness (N39)
         self.diag_out = Outbox(node, "diagnostics", agent_ids, per_team, qos.STREAM)
         self.state_in = Inbox(node, "state", agent_ids, per_team, qos.STATE, self.on_state,
                               after_batch=self.retry)
@@ -106,6 +108,8 @@ class ControllerHost:
         """The command now (the lock-step waits for it); the diagnostics are queued until
         `flush_diagnostics`, so the other agents of this process get their commands first."""
         c = self.ctrl[aid]
+        if self.extra_compute_s:
+            time.sleep(self.extra_compute_s)      # a controller slower than its budget (injected)
         self.last_torque[aid] = self.f.floats(out.torque)
         self.cmd_out.put(aid, self.f.Command(header=self.f.header(out.t), agent_id=aid, step=out.step,
                                              torque=self.last_torque[aid]))

@@ -23,7 +23,9 @@ PARAMETERS = {
     "plant_simulator": {"scenario": "", "agents": "", "expected_readers": "1", "injected_readers": 0},
     "recorder": {"output": "", "scenario": "", "agents": "", "teams": "", "topics": ""},
     "leader_reference": {"scenario": ""},
-    "agent_controller": {"scenario": "", "agents": "", "agent_id": "", "gain_kind": "", "diagnostics_readers": 0},
+    # extra_compute_s: an injected delay per control step, for overload tests (bench/overload.py)
+    "agent_controller": {"scenario": "", "agents": "", "agent_id": "", "gain_kind": "", "diagnostics_readers": 0,
+                         "extra_compute_s": 0.0},
 }
 
 
@@ -35,6 +37,9 @@ def ros_param_value(value) -> str:
     if isinstance(value, (int, float)):
         return repr(value)
     return "'" + str(value).replace("'", "''") + "'"
+
+
+RESPAWNABLE = ("agent_controller", "leader_reference")
 
 
 @dataclass(frozen=True)
@@ -54,6 +59,13 @@ class NodeSpec:
     @property
     def module(self) -> str:
         return MODULES[(self.package, self.executable)]
+
+    @property
+    def respawnable(self) -> bool:
+        """Restarted when it dies, under processes.respawn (N39): the controllers and the reference
+        broadcaster, which rejoin a running set; not the simulator (it is the run) nor the
+        recorder (a new one would start a new file)."""
+        return self.executable in RESPAWNABLE
 
     def ros_arguments(self) -> list:
         """`--ros-args -r __node:=NAME -r __ns:=NS -p name:=value ...`: what `ros2 launch` passes."""

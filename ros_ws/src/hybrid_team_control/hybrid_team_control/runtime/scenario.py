@@ -22,16 +22,25 @@ FORMAT_VERSION = 1
 TOP_KEYS = {"version": True, "name": False, "duration": True, "seed": False, "rates": False,
             "lockstep": False, "gains": True, "plant": False, "disturbance": False, "coupling": False,
             "initial_error": False, "processes": False, "recording": False, "links": False, "formation": True,
-            "gait": False}
+            "gait": False, "failure": False}
 DEFAULTS = {
     "name": "scenario", "seed": 0,
     "rates": {"control": 100.0, "integration_step": 0.005, "reference_lookahead": 20},
-    "lockstep": {"mode": "lockstep", "timeout": 1.0, "start_timeout": 60.0},
+    # liveliness_lease: the controllers' command writers assert liveliness with this lease (s,
+    # wall clock); the simulator stops waiting for an agent whose writer lost it (NOTES N39)
+    "lockstep": {"mode": "lockstep", "timeout": 1.0, "start_timeout": 60.0, "liveliness_lease": 0.5},
+    # an agent whose controller is gone: its last torque held for hold_steps, then `fallback`:
+    # safe_input (leader: brake to standstill, biped: hold the standing posture) or hold (N39)
+    "failure": {"hold_steps": 20, "fallback": "safe_input"},
     "plant": {"model_mismatch": True, "divergence_bound": 1.0e4},
     "disturbance": {"variance": 0.0, "channels": "velocity", "steps": []},
     "coupling": {"gain": 0.0, "channels": "velocity"},
     "initial_error": {"leader": [0.0] * 6, "follower": [0.0] * 3, "per_agent": {}},
-    "processes": {"agents_per_process": 1, "simulators": "single", "teams_per_simulator": 1, "topics": "per_agent"},
+    # respawn: the launcher (and the ROS 2 launch file) restart a controller or leader_reference
+    # process that died, at most max_restarts times each, backoff s after the death, doubled per
+    # restart of the same process (N39)
+    "processes": {"agents_per_process": 1, "simulators": "single", "teams_per_simulator": 1, "topics": "per_agent",
+                  "respawn": {"enabled": False, "max_restarts": 3, "backoff": 1.0}},
     "recording": {"chunk_size": 262144},
     "links": {"drop": 0.0, "seed_offset": 1},   # lossy plant<->controller links (issue 5; N25)
 }
@@ -130,6 +139,20 @@ class Scenario:
     def teams(self) -> list:
         """The team indices i (1-based), sorted."""
         return sorted({a.team for a in self.agents})
+
+    @property
+    def respawn(self) -> dict:
+        """processes.respawn: {enabled, max_restarts, backoff} (N39)."""
+        return dict(self.cfg["processes"]["respawn"])
+
+    def command_qos(self, writer: bool):
+        """The commands' QoS (NOTES N39): reliable, automatic liveliness with lockstep.liveliness_lease
+        at both ends (a reader's requested lease must be >= the writer's offered one, and Fast DDS
+        reports a lost writer only to a reader with a finite lease); the writer keeps
+        STREAM_DEPTH samples (N38), the reader 10."""
+        from ..transport import qos
+        lease = float(self.cfg["lockstep"]["liveliness_lease"])
+        return qos.QosProfile(depth=qos.STREAM_DEPTH if writer else 10, liveliness_lease=lease)
 
     @property
     def per_team_topics(self) -> bool:
@@ -273,6 +296,15 @@ def _build(path: Path, text: str, cfg: dict) -> Scenario:
             raise ScenarioError(f"{w}: lockstep.mode: expected 'lockstep' or 'realtime', got {ls['mode']!r}")
         positive_scalar(f"{w}: lockstep.timeout", ls["timeout"])
         positive_scalar(f"{w}: lockstep.start_timeout", ls["start_timeout"])
+        lease = positive_scalar(f"{w}: lockstep.liveliness_lease", ls["liveliness_lease"])
+        if not 0.01 <= lease <= 60.0:
+            raise ScenarioError(f"{w}: lockstep.liveliness_lease: expected 0.01 to 60 s, got {lease!r}")
+        fl = cfg["failure"]
+        hs = fl["hold_steps"]
+        if isinstance(hs, bool) or not isinstance(hs, int) or not 0 <= hs <= 100000:
+            raise ScenarioError(f"{w}: failure.hold_steps: expected an integer in 0..100000, got {hs!r}")
+        if fl["fallback"] not in ("safe_input", "hold"):
+            raise ScenarioError(f"{w}: failure.fallback: expected 'safe_input' or 'hold', got {fl['fallback']!r}")
         if isinstance(cfg["seed"], bool) or not isinstance(cfg["seed"], int) or cfg["seed"] < 0:
             raise ScenarioError(f"{w}: seed: expected an integer >= 0, got {cfg['seed']!r}")
         if not isinstance(cfg["plant"]["model_mismatch"], bool):
@@ -312,6 +344,20 @@ def _build(path: Path, text: str, cfg: dict) -> Scenario:
             raise ScenarioError(f"{w}: processes.teams_per_simulator: expected an integer >= 1, got {tps!r}")
         if pr["topics"] not in ("per_agent", "per_team"):
             raise ScenarioError(f"{w}: processes.topics: expected 'per_agent' or 'per_team', got {pr['topics']!r}")
+        rs = pr["respawn"]
+        if not isinstance(rs, dict):
+            raise ScenarioError(f"{w}: processes.respawn: expected a mapping, got {type(rs).__name__}")
+        rs_default = DEFAULTS["processes"]["respawn"]
+        require_keys({**rs_default, **rs}, list(rs_default), f"{w}: processes.respawn")
+        rs = pr["respawn"] = {**rs_default, **rs}
+        if not isinstance(rs["enabled"], bool):
+            raise ScenarioError(f"{w}: processes.respawn.enabled: expected true or false, got {rs['enabled']!r}")
+        mr = rs["max_restarts"]
+        if isinstance(mr, bool) or not isinstance(mr, int) or not 0 <= mr <= 1000:
+            raise ScenarioError(f"{w}: processes.respawn.max_restarts: expected an integer in 0..1000, got {mr!r}")
+        bo = positive_scalar(f"{w}: processes.respawn.backoff", rs["backoff"], allow_zero=True)
+        if bo > 600:
+            raise ScenarioError(f"{w}: processes.respawn.backoff: expected 0 to 600 s, got {bo!r}")
         g = cfg["gains"]
         require_keys({k: v for k, v in g.items() if k != "coupling_excess"} if isinstance(g, dict) else g,
                      ["dir", "kind"], f"{w}: gains")

@@ -479,6 +479,12 @@ class DdsSubscription:
     def matched_count(self) -> int:
         return self._reader.get_subscription_matched_status().current_count
 
+    def alive_count(self) -> int:
+        """Matched writers whose liveliness is asserted (DDS LIVELINESS_CHANGED status): a writer
+        with a finite lease whose process died stops counting one lease after its last assertion;
+        one deleted (its process exited) at once."""
+        return self._reader.get_liveliness_changed_status().alive_count
+
     def destroy(self):
         _delete(self._cond)
         _delete(self._reader)

@@ -15,6 +15,7 @@ class QosProfile:
     durability: str = "volatile"       # "volatile" | "transient_local"
     history: str = "keep_last"         # "keep_last" | "keep_all"
     depth: int = 10
+    liveliness_lease: float | None = None   # s: automatic liveliness with this lease (None: infinite)
 
     def __post_init__(self):
         if self.reliability not in ("reliable", "best_effort"):
@@ -25,6 +26,9 @@ class QosProfile:
             raise ValueError(f"history {self.history!r}")
         if self.history == "keep_last" and self.depth < 1:
             raise ValueError(f"depth {self.depth} must be >= 1 for keep_last")
+        lease = self.liveliness_lease
+        if lease is not None and not (isinstance(lease, (int, float)) and 0 < lease < 1e6):
+            raise ValueError(f"liveliness_lease {lease!r}: expected None (infinite) or seconds > 0")
 
 
 STATE = QosProfile()                                                   # = rmw_qos_profile_default
@@ -63,7 +67,8 @@ def to_dds(qos):
         history,
         Policy.Reliability.Reliable(max_blocking_time=duration(infinite=True))
         if p.reliability == "reliable" else Policy.Reliability.BestEffort,
-        Policy.Liveliness.Automatic(lease_duration=duration(infinite=True)),
+        Policy.Liveliness.Automatic(lease_duration=duration(infinite=True) if p.liveliness_lease is None
+                                    else duration(seconds=p.liveliness_lease)),
         Policy.WriterDataLifecycle(autodispose=False),
         Policy.DataRepresentation(use_cdrv0_representation=True),
     ]
@@ -78,12 +83,18 @@ def to_dds(qos):
 
 def to_rclpy(qos):
     """rclpy.qos.QoSProfile."""
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
     p = as_profile(qos)
+    lease = {}
+    if p.liveliness_lease is not None:
+        from rclpy.duration import Duration
+        lease = {"liveliness": LivelinessPolicy.AUTOMATIC,
+                 "liveliness_lease_duration": Duration(nanoseconds=int(p.liveliness_lease * 1e9))}
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST if p.history == "keep_last" else HistoryPolicy.KEEP_ALL,
         depth=p.depth,
         reliability=(ReliabilityPolicy.RELIABLE if p.reliability == "reliable"
                      else ReliabilityPolicy.BEST_EFFORT),
         durability=(DurabilityPolicy.TRANSIENT_LOCAL if p.durability == "transient_local"
-                    else DurabilityPolicy.VOLATILE))
+                    else DurabilityPolicy.VOLATILE),
+        **lease)

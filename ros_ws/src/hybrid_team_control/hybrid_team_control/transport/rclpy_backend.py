@@ -70,6 +70,7 @@ class RclpySubscription:
         self.type_name, self.topic, self.callback, self.raw = type_name, topic, callback, bool(raw)
         self.decode_errors, self.last_decode_error = 0, None
         self._sub = None
+        self._alive = None                 # from the liveliness-changed events (None: none yet)
         decode = cdr.codec(type_name).decode
 
         def on_bytes(data: bytes) -> None:
@@ -90,6 +91,14 @@ class RclpySubscription:
 
     def matched_count(self) -> int:
         return self._sub.get_publisher_count()
+
+    def on_liveliness(self, info) -> None:
+        self._alive = int(info.alive_count)
+
+    def alive_count(self) -> int:
+        """Matched publishers whose liveliness is asserted (the subscription's liveliness-changed
+        event, delivered by the executor; before the first one, the matched count)."""
+        return self.matched_count() if self._alive is None else self._alive
 
     def destroy(self) -> None:
         self._sub.destroy()
@@ -206,6 +215,9 @@ def node_class():
                                                    raw=raw, **kwargs)
             name = _type_name(msg_type)
             wrapper = RclpySubscription(name, topic, callback, raw)
+            if "event_callbacks" not in kwargs:
+                from rclpy.event_handler import SubscriptionEventCallbacks
+                kwargs["event_callbacks"] = SubscriptionEventCallbacks(liveliness=wrapper.on_liveliness)
             wrapper._sub = super().create_subscription(idl.rosidl_message_type(name), topic,
                                                        self._counted(wrapper.on_bytes), q, raw=True, **kwargs)
             return wrapper
