@@ -189,7 +189,8 @@ def test_nodes_read_their_parameters_from_a_launch_params_file(backend, tmp_path
     """launch_ros hands `parameters=[dict]` to a node as a params file (`/**: ros__parameters:`);
     the node's declared parameters take those values on either backend, with their types."""
     from hybrid_team_control.transport.node import create_node, shutdown
-    values = {k: (v + 3 if type(v) is int else f"value of {k}") for k, v in PARAMETERS[executable].items()}
+    values = {k: (v + 3 if type(v) is int else v + 0.25 if type(v) is float else f"value of {k}")
+              for k, v in PARAMETERS[executable].items()}
     f = tmp_path / "params.yaml"
     f.write_text(yaml.safe_dump({"/**": {"ros__parameters": values}}))
     node = create_node(executable, args=[executable, "--ros-args", "--params-file", str(f)],
