@@ -100,7 +100,7 @@ class Launch:
         self.died = []
         self.respawn = sc.respawn                  # processes.respawn (N39)
         self.started = False           # the simulators got 'start'
-        self.restarted = []            # (process, restart number, wall s after the death)
+        self.restarted = []            # (process, restart number, s it started after its backoff was due)
         self.silent_runs = []          # incarnations that died without their PUBLISHED line
         self.stop_requested = threading.Event()    # `request_stop()`: end the run as a signal would
 
