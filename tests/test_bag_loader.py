@@ -289,12 +289,12 @@ def test_unknown_and_older_types_fall_back_to_rosbags(tmp_path):
     for k in range(20):
         t = T0 + (k // 2) * DT_NS - (3 * DT_NS if k == 7 else 0)            # one out of order
         msgs.append(("/team1/leader/diagnostics", DIAG, t, {
-            "header": {"stamp": stamp(k), "frame_id": "world"}, "agent_id": "team1/leader", "step": k,
+            "header": {"stamp": stamp(k), "frame_id": "world"}, "run_id": 7, "agent_id": "team1/leader", "step": k,
             "tracking_error": np.full(6, k * 1.0), "position_error": 0.5 * k,
             "reference_state": np.arange(9.0) + k, "error_state": np.zeros(15), "feedback": np.ones(2),
             "compute_time_us": 3.0, "dropped_inputs": 0, "lost_inputs": 0, "stale_reference_steps": 0}))
         msgs.append(("/team1/leader/state", STATE, t, {
-            "header": {"stamp": stamp(k), "frame_id": "world"}, "agent_id": "team1/leader", "team": 1,
+            "header": {"stamp": stamp(k), "frame_id": "world"}, "run_id": 7, "agent_id": "team1/leader", "team": 1,
             "index": 0, "role": 0, "step": k, "status": 0, "state": np.full(6, k + 0.25)}))
         msgs.append(("/custom", "custom_msgs/msg/Thing", t, {"x": k / 3, "s": f"n{k}",
                                                               "v": np.arange(k % 4, dtype=np.int32)}))
@@ -317,7 +317,7 @@ def test_unknown_and_older_types_fall_back_to_rosbags(tmp_path):
 
 def test_unchunked_file_and_a_corrupt_chunk(tmp_path, run_file):
     msgs = [("/team1/leader/state", STATE, T0 + k * DT_NS, {
-        "header": {"stamp": stamp(k), "frame_id": "world"}, "agent_id": "team1/leader", "team": 1,
+        "header": {"stamp": stamp(k), "frame_id": "world"}, "run_id": 7, "agent_id": "team1/leader", "team": 1,
         "index": 0, "role": 0, "step": k, "status": 0, "state": np.full(6, k * 1.0)}) for k in range(30)]
     _custom_file(tmp_path / "flat.mcap", {STATE: msg_defs.schema_text(STATE)}, msgs, chunked=False)
     run = both(tmp_path / "flat.mcap")
@@ -360,3 +360,32 @@ def test_figure_thinning_keeps_extremes_and_gaps():
     x2 = np.cos(np.linspace(0, 20, n))
     idx2 = _thin(n, [x2, y], 4000)                        # a planar path: extremes of both
     assert np.nanmax(y[idx2]) == np.nanmax(y) and x2[idx2].min() == x2.min()
+
+
+@pytest.mark.parametrize("per_team", [False, True], ids=["per_agent", "per_team"])
+def test_messages_of_another_run_are_left_out_and_counted(tmp_path, per_team):
+    """A recording of run 77 (metadata hybrid_team/run_id, N40) that also holds a stray node's
+    messages of run 78 for the same agent and steps: the loader keeps run 77's (both decoders),
+    and counts the others in `dropped`."""
+    path = tmp_path / "r.mcap"
+    w = BagWriter(path, chunk_size=4096, flush_interval_s=None)
+    w.add_metadata("hybrid_team", {"run_id": "77"})
+    aid = "team1/leader"
+    topic = "/team1/states" if per_team else f"/{aid}/state"
+    w.add_topic(topic, STATE + "Array" if per_team else STATE)
+    ctopic = f"/{aid}/command"
+    w.add_topic(ctopic, "hybrid_team_msgs/msg/AgentCommand")
+    for s in range(10):
+        for run in (77, 78) if s % 3 == 0 else (77,):
+            st = {"header": hdr(s), "run_id": run, "agent_id": aid, "team": 1, "index": 0, "role": 0, "step": s,
+                  "state": np.full(6, s + (0.5 if run == 77 else 1e3))}
+            w.write(topic, {"header": hdr(s), "states": [st]} if per_team else st, T0 + s * DT_NS)
+            w.write(ctopic, {"header": hdr(s), "run_id": run, "agent_id": aid, "step": s,
+                             "torque": np.full(2, 1.0 if run == 77 else 1e3)}, T0 + s * DT_NS)
+    w.close()
+    run = both(path)
+    a = run.agents[aid]
+    np.testing.assert_array_equal(a.state_step, np.arange(10))
+    assert np.all(a.state < 100) and np.all(a.torque == 1.0)
+    assert run.dropped == {f"/{aid}/state other run": 4, f"/{aid}/command other run": 4}
+    assert bag.recorded_run_id(run.metadata) == 77

@@ -204,15 +204,17 @@ def test_defaults_match_cyclonedds():
 def test_header_and_alignment_rules():
     """CDR_LE with options 0 like cyclonedds; uint64/float64 8-aligned from the payload start."""
     S = cdr.message_class("hybrid_team_msgs/msg/AgentState")
-    data = cdr.codec(S.__ros_type__).encode(S(agent_id="ab", step=7, state=[1.5]))
+    data = cdr.codec(S.__ros_type__).encode(S(run_id=9, agent_id="ab", step=7, state=[1.5]))
     assert data[:4] == b"\x00\x01\x00\x00"
     body = data[4:]
-    # stamp(8) frame_id(4+1) pad(3) agent_id(4+3) team(2) index(2) role(1) pad(...) step at 32,
-    # status(1) at 40, pad(3), the sequence length at 44, its float64 8-aligned at 48
-    assert body[8:13] == b"\x01\x00\x00\x00\x00" and body[16:23] == b"\x03\x00\x00\x00ab\x00"
-    assert struct.unpack_from("<Q", body, 32)[0] == 7 and body[40] == 0
-    assert struct.unpack_from("<I", body, 44)[0] == 1 and struct.unpack_from("<d", body, 48)[0] == 1.5
-    assert len(body) == 56
+    # stamp(8) frame_id(4+1) pad(3) run_id(4) at 16, agent_id(4+3) at 20, team(2) at 28, index(2),
+    # role(1) at 32, pad(7), step at 40, status(1) at 48, pad(3), the sequence length at 52, its
+    # float64 8-aligned at 56
+    assert body[8:13] == b"\x01\x00\x00\x00\x00" and struct.unpack_from("<I", body, 16)[0] == 9
+    assert body[20:27] == b"\x03\x00\x00\x00ab\x00"
+    assert struct.unpack_from("<Q", body, 40)[0] == 7 and body[48] == 0
+    assert struct.unpack_from("<I", body, 52)[0] == 1 and struct.unpack_from("<d", body, 56)[0] == 1.5
+    assert len(body) == 64
 
 
 def test_decoded_values_and_light_classes():

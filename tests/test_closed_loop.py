@@ -5,7 +5,6 @@ with `rosbags` (not our reader).
 Thresholds (measured on this 2-core machine, with margin): see each assertion.
 """
 import threading
-import time
 from pathlib import Path
 
 import numpy as np

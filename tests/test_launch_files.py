@@ -99,8 +99,11 @@ def test_the_launch_file_builds_the_launchers_node_set(tmp_path, processes):
                            {"scenario": str(scen), "record": str(tmp_path / "r.mcap"), "gain_kind": "h2",
                             "backend": "dds"})
     assert got["heavy"] == []                                  # imports only light modules
+    # one fresh run id (N40), the same for every node
+    run_ids = {n["parameters"][0].get("run_id") for n in got["nodes"]}
+    assert len(run_ids) == 1 and isinstance(next(iter(run_ids)), int) and next(iter(run_ids)) > 0, run_ids
     want = node_set(load_scenario(scen, check_gain_files=False), str(scen), str(tmp_path / "r.mcap"), "h2",
-                    wait_for_start=False)
+                    wait_for_start=False, run_id=run_ids.pop())
     assert [(n["package"], n["executable"], n["name"], n["namespace"]) for n in got["nodes"]] == \
         [(s.package, s.executable, s.name, s.namespace) for s in want]
     for n, s in zip(got["nodes"], want):
@@ -141,6 +144,23 @@ def test_respawn_in_the_scenario_makes_launch_restart_the_controllers_and_the_re
     assert len(got["other_exits"]) == len(by_exe["recorder"])     # the recorder's exit still ends it
     off = _run_launch_file(LAUNCH_DIR / "scenario.launch.py", {"scenario": str(_scenario(tmp_path))})
     assert all("respawn" not in n["kwargs"] for n in off["nodes"]) and off["unhandled"] == []
+
+
+def test_the_launch_file_gives_every_node_one_run_id_fresh_per_launch_or_the_one_given(tmp_path):
+    """N40: every node of a launch gets the same run_id; two launches draw different ones; the
+    launch argument run_id sets it; a malformed one is refused, naming it."""
+    scen = str(_scenario(tmp_path))
+    ids = [{n["parameters"][0]["run_id"] for n in _run_launch_file(LAUNCH_DIR / "scenario.launch.py",
+                                                                     {"scenario": scen})["nodes"]}
+           for _ in range(2)]
+    assert all(len(s) == 1 for s in ids) and ids[0] != ids[1]
+    given = _run_launch_file(LAUNCH_DIR / "scenario.launch.py", {"scenario": scen, "run_id": "4242"})
+    assert {n["parameters"][0]["run_id"] for n in given["nodes"]} == {4242}
+    for bad in ("12x", "-3", str(2 ** 31)):
+        out = subprocess.run([sys.executable, "-c", CHILD, str(STUBS), str(LAUNCH_DIR / "scenario.launch.py"),
+                              json.dumps({"scenario": scen, "run_id": bad}), json.dumps(HEAVY)],
+                             capture_output=True, text=True, timeout=120)
+        assert out.returncode != 0 and "run_id" in out.stderr, (bad, out.stderr[-300:])
 
 
 def test_the_launch_file_defaults_to_rclpy_and_the_shipped_paper_scenario():

@@ -37,13 +37,15 @@ class NodeSet:
     """The node set of a scenario on one Bus: a simulator, the reference broadcaster (as the
     leader_reference node's loop does it) and one ControllerHost per `processes.agents_per_process`."""
 
-    def __init__(self, sc, n_steps, pending_timeout=1.0, reference_until=None):
+    def __init__(self, sc, n_steps, pending_timeout=1.0, reference_until=None, run_id=0, controller_run_id=None,
+                 reference_run_id=None):
         from hybrid_team_control.control import follower_kernels, leader_kernels
         follower_kernels.warm_up()                 # as the nodes do before READY
         leader_kernels.warm_up()
         self.bus = bus = Bus()
         self.sim = PlantSimulator(sc)
-        self.host = SimulatorHost(bus.node("plant_simulator"), self.sim)
+        self.host = SimulatorHost(bus.node("plant_simulator"), self.sim, run_id=run_id)
+        ref_run = run_id if reference_run_id is None else reference_run_id
         ref_node = bus.node("leader_reference")
         f, ref = Factory(ref_node), LeaderReference(sc.plan(), sc.control_period,
                                                     int(sc.cfg["rates"]["reference_lookahead"]), n_steps)
@@ -59,14 +61,15 @@ class NodeSet:
                 if reference_until is not None and k > reference_until:
                     continue                        # the broadcaster is down from here on
                 t, r01, offs = ref.sample(k)
-                pub.publish(f.Ref(header=f.header(t), r01=f.floats(r01),
+                pub.publish(f.Ref(header=f.header(t), run_id=ref_run, r01=f.floats(r01),
                                   offsets=[f.Offset(agent_id=a, offset=f.floats(v)) for a, v in offs.items()]))
         ref_node.loop.append(publish_due)
         self.hosts = []
         n = int(sc.cfg["processes"]["agents_per_process"])
         for g in range(0, len(sc.agent_ids), n):
             node = bus.node(f"agent_controllers_{g}")
-            h = ControllerHost(node, sc, sc.agent_ids[g:g + n], sc.gain_kind, pending_timeout)
+            h = ControllerHost(node, sc, sc.agent_ids[g:g + n], sc.gain_kind, pending_timeout,
+                               run_id=run_id if controller_run_id is None else controller_run_id)
             node.loop.append(lambda h=h: (h.retry() if h.pending else None,
                                           h.flush_diagnostics() if h.diag_queue else None))
             self.hosts.append(h)
@@ -167,6 +170,76 @@ def test_a_command_for_another_step_or_agent_is_not_used(tmp_path):
     assert list(ns.sim.U["team1/leader"]) != big
     assert np.all(np.isfinite(ns.sim.U["team1/leader"]))
     assert ns.host.dropped["team1/leader"] == 2                  # wrong agent id, NaN
+
+
+def _sent(bus, topic, field=None):
+    """The messages sent on a topic, array elements unpacked."""
+    out = []
+    for m in bus.sent[topic]:
+        out += list(getattr(m, field)) if field else [m]
+    return out
+
+
+@pytest.mark.parametrize("topics", ["per_agent", "per_team"])
+def test_messages_of_another_run_are_dropped_and_counted_and_the_run_is_unchanged(tmp_path, topics):
+    """Run identity (N40): a stray node of another run (run_id 78) sends a command for the current
+    step, a state and a reference into a run 77. The simulator and the controllers drop and count
+    them; nothing of theirs is used (the run stays bit-identical to the in-process loop) nor
+    answered; every message of the run carries 77."""
+    sc = _scenario(tmp_path, processes={"topics": topics, "agents_per_process": 3})
+    n = 30
+    ns = NodeSet(sc, n, run_id=77)
+    ns.run(5)
+    f = Factory(ns.host.node)
+    stray = ns.bus.node("stray")
+    big = [1e3, -1e3]
+    cmd = f.Command(header=f.header(0.05), run_id=78, agent_id="team1/leader", step=5, torque=big)
+    state = f.State(header=f.header(0.05), run_id=78, agent_id="team1/follower1", team=1, index=1, role=1,
+                    step=10 ** 6, state=[0.0] * 27)
+    ref = f.Ref(header=f.header(0.5), run_id=78, r01=[1e6] * 9, offsets=[])
+    if topics == "per_team":
+        stray.create_publisher("hybrid_team_msgs/msg/AgentCommandArray", "/team1/commands").publish(
+            stray.message_type("hybrid_team_msgs/msg/AgentCommandArray")(header=cmd.header, commands=[cmd]))
+        stray.create_publisher("hybrid_team_msgs/msg/AgentStateArray", "/team1/states").publish(
+            stray.message_type("hybrid_team_msgs/msg/AgentStateArray")(header=state.header, states=[state]))
+    else:
+        stray.create_publisher("hybrid_team_msgs/msg/AgentCommand", "/team1/leader/command").publish(cmd)
+        stray.create_publisher("hybrid_team_msgs/msg/AgentState", "/team1/follower1/state").publish(state)
+    stray.create_publisher(T_REF, "/formation/reference", REFERENCE_QOS).publish(ref)
+    ns.run(n - 5)
+    assert ns.host.run.foreign == 1 and ns.host.run.foreign_runs == {78}
+    hosts = [h for h in ns.hosts if "team1/follower1" in h.ctrl]
+    assert hosts[0].run.foreign == 2                               # its state and the reference
+    assert all(h.run.foreign == 1 for h in ns.hosts if h is not hosts[0])     # the reference
+    assert ns.host.dropped["team1/leader"] == 0 and sum(ns.host.misses.values()) == 0
+    want = run_inprocess(sc, n)
+    for a in sc.agent_ids:
+        np.testing.assert_array_equal(np.array(ns.states[a]), want["states"][a], err_msg=a)
+    per_team = topics == "per_team"
+    states = _sent(ns.bus, "/team1/states", "states") if per_team else _sent(ns.bus, "/team1/leader/state")
+    cmds = _sent(ns.bus, "/team1/commands", "commands") if per_team else _sent(ns.bus, "/team1/follower1/command")
+    assert {int(m.run_id) for m in states if m.run_id != 78} == {77}
+    assert {int(m.run_id) for m in cmds if m.run_id != 78} == {77}
+    assert all(int(m.step) < 10 ** 6 for m in cmds)                # the stray state was not answered
+    diags = _sent(ns.bus, "/team1/diagnostics", "diagnostics") if per_team else \
+        _sent(ns.bus, "/team1/leader/diagnostics")
+    assert {int(m.run_id) for m in diags} <= {77}
+
+
+def test_controllers_started_without_a_run_id_join_the_simulators_run(tmp_path):
+    """A controller without run_id binds to the run of the first state it gets (N40); a reference
+    broadcaster without one (0) is accepted; a later state of another run is then dropped."""
+    sc = _scenario(tmp_path, processes={"agents_per_process": 3})
+    ns = NodeSet(sc, 20, run_id=55, controller_run_id=0, reference_run_id=0)
+    assert all(h.run.id == 0 for h in ns.hosts)
+    ns.run(20)
+    assert all(h.run.id == 55 and h.run.foreign == 0 for h in ns.hosts)
+    assert {int(m.run_id) for m in _sent(ns.bus, "/team1/leader/command")} == {55}
+    assert sum(ns.host.misses.values()) == 0 and ns.host.run.foreign == 0
+    f = Factory(ns.host.node)
+    h = next(h for h in ns.hosts if "team1/leader" in h.ctrl)
+    h.state_in._on_one("team1/leader", f.State(header=f.header(0.2), run_id=56, agent_id="team1/leader", step=20))
+    assert h.run.foreign == 1 and "team1/leader" not in h.pending
 
 
 def test_a_dead_controller_is_not_waited_for_held_then_safe_input_then_taken_back(tmp_path):

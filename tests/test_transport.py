@@ -110,7 +110,7 @@ S, F = "hybrid_team_msgs/msg/AgentState", "hybrid_team_msgs/msg/FormationReferen
 if mode == "pub":                      # publish AgentState every 20 ms until killed
     State = node.message_type(S)
     pub = node.create_publisher(S, sys.argv[2], qos.STATE)
-    msg = State(agent_id="team1/leader", team=1, index=0, role=State.ROLE_LEADER,
+    msg = State(agent_id="team1/leader", run_id=123456789, team=1, index=0, role=State.ROLE_LEADER,
                 state=[0.5 * i - 1.0 for i in range(6)])
     msg.header.frame_id = "world"
     msg.header.stamp.sec, msg.header.stamp.nanosec = 12, 345678901
@@ -227,6 +227,7 @@ class Header_(IdlStruct, typename="std_msgs::msg::dds_::Header_"):
 @final
 class AgentState_(IdlStruct, typename="hybrid_team_msgs::msg::dds_::AgentState_"):
     header: Header_
+    run_id: t.uint32
     agent_id: str
     team: t.uint16
     index: t.uint16
@@ -283,7 +284,7 @@ def test_raw_dds_reader_sees_ros2_names_and_cdr(domain):
         assert not any(n.startswith("team1") or n == TOPIC for n in endpoints)   # always the rt/ form
 
         s = samples[0]
-        assert (s.agent_id, s.team, s.index, s.role) == ("team1/leader", 1, 0, 0)
+        assert (s.run_id, s.agent_id, s.team, s.index, s.role) == (123456789, "team1/leader", 1, 0, 0)
         assert s.header.frame_id == "world" and s.state == [0.5 * i - 1.0 for i in range(6)]
 
         # decode the CDR bytes by hand: encapsulation CDR_LE, then plain CDR aligned from byte 4
@@ -308,6 +309,7 @@ def test_raw_dds_reader_sees_ros2_names_and_cdr(domain):
 
         assert take("iI", 4) == (12, 345678901)            # header.stamp sec, nanosec
         assert string() == "world"                          # header.frame_id
+        assert take("I", 4) == 123456789                    # run_id (N40)
         assert string() == "team1/leader"                   # agent_id
         assert take("H", 2) == 1 and take("H", 2) == 0      # team, index
         assert take("B", 1) == 0                            # role

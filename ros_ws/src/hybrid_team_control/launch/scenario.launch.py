@@ -2,7 +2,7 @@
 from the same `runtime.node_set`, with the same parameters).
 
     ros2 launch hybrid_team_control scenario.launch.py scenario:=/path/to/scenario.yaml \
-        [record:=out/run.mcap] [gain_kind:=h2] [backend:=rclpy|dds]
+        [record:=out/run.mcap] [gain_kind:=h2] [backend:=rclpy|dds] [run_id:=N]
 
 Start: there is no start signal under ros2 launch; the plant simulator steps only once every
 endpoint it needs is matched (controllers, recorder), and a controller creates its endpoints only
@@ -11,12 +11,12 @@ exited (the run is over) the launch shuts down (SIGINT to every node: the record
 MCAP); any other node exiting (a refused gain file, a crash) shuts it down too, with the reason,
 except the controllers and leader_reference under `processes.respawn: {enabled: true}`, which
 launch restarts (respawn_delay = backoff, at most max_restarts times; the simulator does not wait
-for a dead controller's agents meanwhile, N39).
+for a dead controller's agents meanwhile, N39). Run identity (N40): every node gets the same
+`run_id`, drawn afresh per launch unless given; messages of another run are dropped and counted.
 
 Light on purpose: this file and what it imports (runtime.node_set, runtime.scenario without the
 gain check; no numba, LMI, rclpy or DDS). The gain files are checked by each node at its start.
 """
-import os
 
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction, RegisterEventHandler, Shutdown
@@ -32,13 +32,18 @@ def default_scenario() -> str:
     return str(resources.find_data("scenarios/paper.yaml"))
 
 
-def node_actions(path: str, record, gain_kind, backend: str) -> list:
+def node_actions(path: str, record, gain_kind, backend: str, run_id: str = "") -> list:
     """The launch actions of a scenario's node set: one Node per process of runtime.node_set, and
     the handlers that end the launch (all simulators exited, or any other node exited)."""
     from hybrid_team_control.runtime.node_set import node_set
+    from hybrid_team_control.runtime.run_identity import new_run_id
     from hybrid_team_control.runtime.scenario import load_scenario
     sc = load_scenario(path, check_gain_files=False)      # a malformed scenario is refused here
-    specs = node_set(sc, path, record or None, gain_kind or None, wait_for_start=False)
+    try:
+        rid = int(run_id) if str(run_id).strip() else new_run_id()
+    except ValueError:
+        raise ValueError(f"run_id {run_id!r}: expected an integer 1 to 2147483647") from None
+    specs = node_set(sc, path, record or None, gain_kind or None, wait_for_start=False, run_id=rid)
     env = {"HYBRID_TEAM_BACKEND": backend} if backend else {}
     rs = sc.respawn                  # processes.respawn: launch's own respawn (a fixed delay)
 
@@ -72,7 +77,7 @@ def node_actions(path: str, record, gain_kind, backend: str) -> list:
 def _nodes(context):
     def arg(name):
         return LaunchConfiguration(name).perform(context)
-    return node_actions(arg("scenario"), arg("record"), arg("gain_kind"), arg("backend"))
+    return node_actions(arg("scenario"), arg("record"), arg("gain_kind"), arg("backend"), arg("run_id"))
 
 
 def generate_launch_description():
@@ -82,5 +87,7 @@ def generate_launch_description():
         DeclareLaunchArgument("gain_kind", default_value="", description="hinf or h2 (empty: the scenario's)"),
         DeclareLaunchArgument("backend", default_value="rclpy",
                               description="transport of the nodes: rclpy (ROS 2) or dds (native Cyclone DDS)"),
+        DeclareLaunchArgument("run_id", default_value="",
+                              description="the run's identity, 1..2147483647 (empty: a fresh one; NOTES N40)"),
         OpaqueFunction(function=_nodes),
     ])

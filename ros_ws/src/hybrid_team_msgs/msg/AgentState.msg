@@ -7,6 +7,7 @@ uint8 STATUS_HELD=2           # integrated with the previous torque held: no com
 uint8 STATUS_FALLBACK=3       # integrated with the safe input: controller lost longer than failure.hold_steps (N39)
 
 std_msgs/Header header      # stamp = simulated time; frame_id = "world"
+uint32 run_id               # the node set's run (design/NOTES.md N40): messages of another run are dropped and counted; 0 = no run identity
 string agent_id             # e.g. "team1/leader", "team1/follower3"
 uint16 team                 # 1-based team index i
 uint16 index                # 0 for the leader, j = 1..N_i for followers

@@ -1,5 +1,6 @@
 # Per-step diagnostics of one agent controller.
 std_msgs/Header header
+uint32 run_id               # the node set's run (design/NOTES.md N40): messages of another run are dropped and counted; 0 = no run identity
 string agent_id
 uint64 step                 # the step of the AgentState this answers
 float64[] tracking_error    # X~ of (31)/(38): the plant-state part of e, in the error coordinates [m, rad, m/s, rad/s]

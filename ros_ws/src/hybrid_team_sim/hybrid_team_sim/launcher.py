@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from hybrid_team_control.runtime.node_set import RESPAWNABLE, node_set
+from hybrid_team_control.runtime.run_identity import check_run_id, new_run_id
 from hybrid_team_control.runtime.scenario import Scenario, ScenarioError, load_scenario
 
 PY = sys.executable
@@ -44,11 +45,12 @@ class Proc:
     restart_at: float | None = None
 
 
-def node_commands(sc: Scenario, scenario_file: str, record: str | None, gain_kind: str | None = None) -> list:
+def node_commands(sc: Scenario, scenario_file: str, record: str | None, gain_kind: str | None = None,
+                  run_id: int = 0) -> list:
     """(name, argv, executable) of every process of the node set (runtime.node_set: the launch
     file's set too; the same parameters, as `--ros-args -p`)."""
     return [(n.name, [PY, "-m", n.module, *n.arguments, *n.ros_arguments()], n.executable)
-            for n in node_set(sc, scenario_file, record, gain_kind)]
+            for n in node_set(sc, scenario_file, record, gain_kind, run_id=run_id)]
 
 
 DISCOVERY_VARIABLES = ("ROS_LOCALHOST_ONLY", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS", "CYCLONEDDS_URI")
@@ -85,11 +87,15 @@ def node_environment(localhost: bool | None = None, domain_id: int | None = None
 
 class Launch:
     def __init__(self, sc: Scenario, scenario_file: str, record: str | None = None, gain_kind: str | None = None,
-                 env: dict | None = None, log=print, echo_prefixes=("plant_simulator",), node_backends=None):
+                 env: dict | None = None, log=print, echo_prefixes=("plant_simulator",), node_backends=None,
+                 run_id: int | None = None):
         """`node_backends`: executable -> backend for a mixed node set (e.g. {"plant_simulator":
-        "dds"}); the others use env's $HYBRID_TEAM_BACKEND."""
+        "dds"}); the others use env's $HYBRID_TEAM_BACKEND. `run_id`: the run's identity given to
+        every node (N40); None draws a fresh one."""
         self.sc, self.file, self.record = sc, scenario_file, record
-        self.procs = [Proc(n, a, x) for n, a, x in node_commands(sc, scenario_file, record, gain_kind)]
+        self.run_id = new_run_id() if run_id is None else check_run_id(run_id)
+        self.procs = [Proc(n, a, x) for n, a, x in node_commands(sc, scenario_file, record, gain_kind,
+                                                                   self.run_id)]
         self.env = env or node_environment()
         self.node_backends = dict(node_backends or {})
         self.log = log
@@ -118,6 +124,9 @@ class Launch:
             for s in self.summaries.values():
                 merged.update(s.get(key) or {})
             worst[key] = merged
+        worst["lost_at_end"] = sorted({a for s in self.summaries.values() for a in s.get("lost_at_end") or ()})
+        for key in ("foreign_commands", "foreign_run_messages"):
+            worst[key] = sum(s.get(key, 0) for s in self.summaries.values())
         worst["completed"] = all(s.get("completed") for s in self.summaries.values())
         worst["foreign_clock_publishers"] = max(s.get("foreign_clock_publishers", 0) for s in self.summaries.values())
         worst["per_simulator"] = dict(self.summaries)
@@ -271,7 +280,8 @@ class Launch:
             t0 = time.monotonic()
             for p in self.procs:
                 self._start(p)
-            self.log(f"launch: {len(self.procs)} processes started; waiting for every node's endpoints to match ...")
+            self.log(f"launch: {len(self.procs)} processes started (run id {self.run_id}); waiting for every node's "
+                     f"endpoints to match ...")
             while not all(p.ready.is_set() for p in self.procs):
                 self._check_deaths()
                 if self.died or stopping():
@@ -306,6 +316,10 @@ class Launch:
                     signal.signal(sig, handler)
         rec = self.recording_check()
         foreign = (self.summary or {}).get("foreign_clock_publishers")
+        other_runs = (self.summary or {}).get("foreign_run_messages")
+        if other_runs:
+            self.log(f"launch: WARNING: the simulator(s) dropped {other_runs} command(s) of another run "
+                     f"(run id other than {self.run_id}) on this ROS domain (N40)")
         if foreign:
             self.log(f"launch: WARNING: {foreign} /clock publisher(s) of another node set appeared on this "
                      f"ROS domain during the run; its messages may have mixed with this run's (N35)")
@@ -320,7 +334,7 @@ class Launch:
         elif rec is not None:
             self.log(f"launch: recording complete: {sum(self.recorded.values())} samples on {len(self.recorded)} "
                      f"topics, every one the nodes published")
-        return {"summary": self.summary, "died": self.died, "restarted": self.restarted,
+        return {"summary": self.summary, "run_id": self.run_id, "died": self.died, "restarted": self.restarted,
                 "unrecovered": self.unrecovered(), "interrupted": interrupted["flag"],
                 "signal": interrupted["signal"], "recording": rec,
                 "exit_codes": {p.name: p.popen.returncode for p in self.procs if p.popen},

@@ -8,7 +8,8 @@ t_k+1. An agent whose controller lost its liveliness (N39) is not waited for: it
 held for failure.hold_steps, then it gets the fallback input, until its controller is back. Lossy
 links drop a state or a command with probability `links.drop` (seeded per agent). With a per-team
 split, the states of coupled agents simulated elsewhere come from their /state topics.
-One node set per domain (N35): /clock publishers beyond the set's simulators are detected.
+One node set per domain (N35): /clock publishers beyond the set's simulators are detected; commands
+and partner states of another run (run_id, N40) are dropped and counted, never waited on.
 """
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ from hybrid_team_control.models.roles import TORQUE_SIZE
 from hybrid_team_control.runtime.agent_topics import Inbox, Outbox
 from hybrid_team_control.runtime.messages import T_CLOCK, Factory, vec
 from hybrid_team_control.runtime.node_set import simulator_count
+from hybrid_team_control.runtime.run_identity import RunIdentity
 from hybrid_team_control.transport import qos
 
 from .fallback import SafeInput
@@ -34,10 +36,12 @@ STATUS_INTEGRATED, STATUS_FROZEN, STATUS_HELD, STATUS_FALLBACK = 0, 1, 2, 3
 
 class SimulatorHost:
     """`expected_readers`: subscribers each state topic needs before the start — an int, or with
-    per-team topics a dict team -> count (node_set.state_readers)."""
+    per-team topics a dict team -> count (node_set.state_readers). `run_id`: stamped on the states
+    and injected terms; commands of another run are dropped (0: no identity, every run's taken)."""
 
-    def __init__(self, node, sim: PlantSimulator, expected_readers=1, injected_readers: int = 0):
+    def __init__(self, node, sim: PlantSimulator, expected_readers=1, injected_readers: int = 0, run_id: int = 0):
         self.node, self.sim, self.f = node, sim, Factory(node)
+        self.run = RunIdentity(run_id)
         self.expected_readers = expected_readers
         self.injected_readers = injected_readers       # e.g. the launched recorder: matched before READY
         self.clock_pub = node.create_publisher(T_CLOCK, "/clock", qos.CLOCK_PUBLISHER)
@@ -58,7 +62,8 @@ class SimulatorHost:
         ids, per_team = [a.agent_id for a in sim.agents], sim.sc.per_team_topics
         self.state_out = Outbox(node, "state", ids, per_team, qos.STREAM)
         self.inj_out = Outbox(node, "injected", ids, per_team, qos.STREAM)
-        self.cmd_in = Inbox(node, "command", ids, per_team, sim.sc.command_qos(writer=False), self.on_command)
+        self.cmd_in = Inbox(node, "command", ids, per_team, sim.sc.command_qos(writer=False), self.on_command,
+                            run=self.run)
         # liveliness (N39): per command subscription the most writers seen alive; fewer now means a
         # controller process is gone, and its agents that have not answered are not waited for
         self.peak_alive = [0] * len(self.cmd_in.sub_agents)
@@ -84,7 +89,7 @@ class SimulatorHost:
         # topics even when the team's states are batched, so that a simulator receives the few
         # states it needs, not every other team's whole array (N27)
         ext, shared = sim.needs_external(), sim.needed_elsewhere()
-        self.ext_in = Inbox(node, "state", ext, False, qos.STATE, self.on_external) if ext else None
+        self.ext_in = Inbox(node, "state", ext, False, qos.STATE, self.on_external, run=self.run) if ext else None
         self.shared_out = Outbox(node, "state", shared, False, qos.STREAM) if per_team and shared else None
         self.shared_agents = [a for a in sim.agents if a.agent_id in shared]
 
@@ -165,7 +170,7 @@ class SimulatorHost:
     def _state(self, a):
         """The AgentState of agent `a` at the current step."""
         f, sim = self.f, self.sim
-        return f.State(header=f.header(sim.t), agent_id=a.agent_id, team=a.team, index=a.index,
+        return f.State(header=f.header(sim.t), run_id=self.run.id, agent_id=a.agent_id, team=a.team, index=a.index,
                        role=0 if a.role == "leader" else 1, step=sim.k,
                        status=STATUS_FROZEN if a.agent_id in sim.failed else self.input_status[a.agent_id],
                        state=f.floats(sim.X[a.agent_id]))
@@ -277,7 +282,7 @@ class SimulatorHost:
         sim, f = self.sim, self.f
         exo, t = sim.exogenous(), sim.t
         wanted = self.inj_out.subscribed           # built only when someone listens (N27)
-        msgs = [(aid, f.Injected(header=f.header(t), agent_id=aid, step=sim.k,
+        msgs = [(aid, f.Injected(header=f.header(t), run_id=self.run.id, agent_id=aid, step=sim.k,
                                  disturbance=f.floats(v), coupling=f.floats(c)))
                 for aid, (v, c) in exo.items() if wanted(aid)]
         return exo, msgs
@@ -358,6 +363,8 @@ def run_lockstep(node, sc, sim, host, wait_for_start: bool = False, summary_path
                "misses": host.misses, "dropped_commands": host.dropped, "link_drops": host.link_drops,
                "external_state_misses": host.ext_misses, "foreign_commands": host.foreign_commands,
                "foreign_clock_publishers": host.foreign_clock_writers,
+               "run_id": host.run.id, "foreign_run_messages": host.run.foreign,
+               "foreign_run_ids": sorted(host.run.foreign_runs),
                "lost_controllers": {a: {"events": n, "steps": host.lost_steps[a]}
                                     for a, n in host.lost_events.items() if n},
                "lost_at_end": sorted(host.lost),

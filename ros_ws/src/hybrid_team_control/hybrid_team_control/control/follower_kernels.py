@@ -44,7 +44,7 @@ def error_state(X, X_r, s5, q_star, e):
 def control(t, X, X_r, C, s5, K, e, fb, u, qdot, qdd):
     """One follower step with the single PDC gain K (12 x 36): e (44); V_hd, dV_hd/dt from the gait
     C at the body pose X_R = X[12:15] (N22, N29); fb = e with V_h - V_hd (N22); u = K fb (69); qdot, qddot of ID_R(dV_hd + u) (22)."""
-    gp, geom, q_star = C[0], C[1], C[6]
+    geom, q_star = C[1], C[6]
     error_state(X, X_r, s5, q_star, e)
     Vhd, dVhd = np.empty(12), np.empty(12)
     q, Vh = X[0:12], X[15:27]

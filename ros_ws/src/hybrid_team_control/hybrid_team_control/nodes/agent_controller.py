@@ -3,17 +3,19 @@ in one process with --agents a,b,c). Thin shell around runtime.controller.AgentC
 
 Subscribes /<agent>/state and /formation/reference; publishes /<agent>/command and
 /<agent>/diagnostics (processes.topics: per_team — /team<i>/states, /team<i>/commands and
-/team<i>/diagnostics, one array per team and step; NOTES N27). Parameters: scenario (file), agent_id or agents (comma list), gain_kind;
+/team<i>/diagnostics, one array per team and step; NOTES N27). Parameters: scenario (file), agent_id or agents (comma list), gain_kind; run_id (N40);
 extra_compute_s (a delay added to every control step: overload tests, bench/overload.py).
 """
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 
 
 from ..runtime.controller_host import ControllerHost
 from ..runtime.node_set import PARAMETERS
+from ..runtime.run_identity import check_run_id
 from ..runtime.scenario import ScenarioError, node_scenario
 from ..transport.node import node_for_main, report_published, shutdown, split_ros_args
 
@@ -54,7 +56,8 @@ def main(argv=None) -> int:
         if not 0.0 <= extra <= 10.0:
             raise ScenarioError(f"extra_compute_s {extra!r}: expected 0 to 10 s")
         host = ControllerHost(node, sc, ids, kind, pending_timeout=float(sc.cfg["lockstep"]["timeout"]) / 2,
-                              diagnostics_readers=readers, extra_compute_s=extra)
+                              diagnostics_readers=readers, extra_compute_s=extra,
+                              run_id=check_run_id(node.param("run_id")))
     except (ScenarioError, ValueError, KeyError) as exc:
         print(f"agent_controller: error: {exc}", file=sys.stderr)
         node.destroy()
@@ -77,6 +80,7 @@ def main(argv=None) -> int:
         host.flush_diagnostics()
         dropped = {a: c.dropped for a, c in host.ctrl.items()}
         node.get_logger().info(f"{','.join(ids)}: stopped; dropped inputs {dropped}")
+        print("RUN " + json.dumps(host.run.report()), flush=True)      # N40: what came from other runs
         report_published(node, 1.0)        # the last diagnostics reach the recorder; counts
         node.destroy()
         shutdown()

@@ -10,6 +10,7 @@ import sys
 from ..runtime.leader_reference import LeaderReference
 from ..runtime.messages import REFERENCE_QOS, T_CLOCK, T_REF, Factory, stamp_seconds
 from ..runtime.node_set import PARAMETERS
+from ..runtime.run_identity import check_run_id
 from ..runtime.scenario import ScenarioError, node_scenario
 from ..transport import qos
 from ..transport.node import node_for_main, report_published, shutdown, split_ros_args
@@ -26,6 +27,7 @@ def main(argv=None) -> int:
     try:
         sc = node_scenario(node, args.scenario, check_gain_files=False)
         ref = LeaderReference(sc.plan(), sc.control_period, int(sc.cfg["rates"]["reference_lookahead"]), sc.n_steps)
+        run_id = check_run_id(node.param("run_id"))     # stamped on every sample (N40)
     except (ScenarioError, ValueError) as exc:
         print(f"leader_reference: error: {exc}", file=sys.stderr)
         node.destroy()
@@ -44,7 +46,7 @@ def main(argv=None) -> int:
     def publish_due():
         for k in ref.due(clock["t"]):
             t, r01, offs = ref.sample(k)
-            pub.publish(f.Ref(header=f.header(t), r01=f.floats(r01),
+            pub.publish(f.Ref(header=f.header(t), run_id=run_id, r01=f.floats(r01),
                               offsets=[f.Offset(agent_id=a, offset=f.floats(v)) for a, v in offs.items()]))
     publish_due()                               # the first window, before the clock starts
     ready = False

@@ -102,11 +102,13 @@ class Inbox:
     """One kind of per-agent message arriving at a node, for the agents `agent_ids`:
     `callback(agent_id, msg)` per message (per_agent: the topic's agent, whatever msg.agent_id
     says — the callback checks it; per_team: each element of team i's array whose agent_id is one
-    of `agent_ids` in team i; other elements are counted in `foreign`), then `after_batch()`."""
+    of `agent_ids` in team i; other elements are counted in `foreign`), then `after_batch()`.
+    With `run` (a RunIdentity, N40), a message of another run is dropped and counted there."""
 
-    def __init__(self, node, kind: str, agent_ids, per_team: bool, qos, callback, after_batch=None):
+    def __init__(self, node, kind: str, agent_ids, per_team: bool, qos, callback, after_batch=None, run=None):
         msg_type, _, array_type, field = KINDS[kind]
         self.callback, self.after_batch = callback, after_batch or (lambda: None)
+        self.run = run
         self.foreign = 0
         self.subs, self.sub_agents = [], []      # subscription i carries the agents sub_agents[i]
         if per_team:
@@ -122,17 +124,19 @@ class Inbox:
                 self.sub_agents.append((a,))
 
     def _on_one(self, agent_id, msg) -> None:
+        if self.run is not None and not self.run.accepts(getattr(msg, "run_id", 0)):
+            return
         self.callback(agent_id, msg)
         self.after_batch()
 
     def _on_array(self, items, wanted) -> None:
-        callback = self.callback
+        callback, run = self.callback, self.run
         for m in items:
             aid = getattr(m, "agent_id", None)
-            if aid in wanted:
-                callback(aid, m)
-            else:
+            if aid not in wanted:
                 self.foreign += 1
+            elif run is None or run.accepts(getattr(m, "run_id", 0)):
+                callback(aid, m)
         self.after_batch()
 
     def matched(self) -> bool:

@@ -7,6 +7,10 @@ the latest earlier sample is used (a stale step, counted); before any reference 
 waits (a newer state replaces it; the simulator counts the timeouts); a control step that fails (a posture
 outside the model's region) publishes the last torque again for that step, so that the lock-step
 goes on, and is counted and logged (1st, 10th, 100th, every 1000th).
+
+Run identity (N40): states and references of another run are dropped and counted (`run.foreign`);
+commands and diagnostics carry this node's run id (a controller started without one binds to the
+run of the first state or reference it gets).
 """
 from __future__ import annotations
 
@@ -18,14 +22,16 @@ from ..transport import qos
 from .agent_topics import Inbox, Outbox
 from .controller import AgentController
 from .messages import REFERENCE_QOS, T_REF, Factory, finite_time, vec
+from .run_identity import RunIdentity
 
 
 class ControllerHost:
     """The agent controllers of one process and their topics (per agent or per team, N27)."""
 
     def __init__(self, node, scenario, agent_ids, gain_kind, pending_timeout, diagnostics_readers: int = 0,
-                 extra_compute_s: float = 0.0):
+                 extra_compute_s: float = 0.0, run_id: int = 0):
         self.node, self.f = node, Factory(node)
+        self.run = RunIdentity(run_id, bind_on_first=True)
         self.extra_compute_s = float(extra_compute_s)     # injected per step (overload tests)
         self.pending_timeout = pending_timeout
         self.diagnostics_readers = diagnostics_readers     # e.g. the launched recorder: matched before READY
@@ -41,7 +47,7 @@ class ControllerHost:
         self.cmd_out = Outbox(node, "command", agent_ids, per_team, scenario.command_qos(writer=True))   # liveliness (N39)
         self.diag_out = Outbox(node, "diagnostics", agent_ids, per_team, qos.STREAM)
         self.state_in = Inbox(node, "state", agent_ids, per_team, qos.STATE, self.on_state,
-                              after_batch=self.retry)
+                              after_batch=self.retry, run=self.run)
         self.ref_sub = node.create_subscription(T_REF, "/formation/reference", self.on_reference, REFERENCE_QOS)
 
     def matched(self) -> bool:
@@ -49,6 +55,8 @@ class ControllerHost:
                 and self.diag_out.matched(self.diagnostics_readers))
 
     def on_reference(self, msg) -> None:
+        if not self.run.accepts(getattr(msg, "run_id", 0), unidentified_ok=True):
+            return
         try:
             t = finite_time(msg.header.stamp)
             offsets = {o.agent_id: vec(o.offset) for o in msg.offsets if o.agent_id in self.ctrl}
@@ -95,8 +103,8 @@ class ControllerHost:
                 out = None
                 late = True
                 if aid in self.last_torque:        # hold explicitly: the lock-step goes on
-                    self.cmd_out.put(aid, self.f.Command(header=self.f.header(t), agent_id=aid, step=step,
-                                                         torque=self.last_torque[aid]))
+                    self.cmd_out.put(aid, self.f.Command(header=self.f.header(t), run_id=self.run.id, agent_id=aid,
+                                                         step=step, torque=self.last_torque[aid]))
             if out is None and (not late or not len(self.ctrl[aid].refs)):
                 continue                   # wait: for its exact reference, or for any reference at all
             del self.pending[aid]
@@ -111,16 +119,16 @@ class ControllerHost:
         if self.extra_compute_s:
             time.sleep(self.extra_compute_s)      # a controller slower than its budget (injected)
         self.last_torque[aid] = self.f.floats(out.torque)
-        self.cmd_out.put(aid, self.f.Command(header=self.f.header(out.t), agent_id=aid, step=out.step,
-                                             torque=self.last_torque[aid]))
+        self.cmd_out.put(aid, self.f.Command(header=self.f.header(out.t), run_id=self.run.id, agent_id=aid,
+                                             step=out.step, torque=self.last_torque[aid]))
         if self.diag_out.subscribed(aid):         # built only when someone listens (N27)
             self.diag_queue.append((aid, out, c.dropped, c.lost, c.stale_steps))
 
     def flush_diagnostics(self) -> None:
-        f, queue, self.diag_queue = self.f, self.diag_queue, []
+        f, queue, self.diag_queue, run_id = self.f, self.diag_queue, [], self.run.id
         for aid, out, dropped, lost, stale in queue:
             self.diag_out.put(aid, f.Diag(
-                header=f.header(out.t), agent_id=aid, step=out.step, tracking_error=f.floats(out.tracking_error),
+                header=f.header(out.t), run_id=run_id, agent_id=aid, step=out.step, tracking_error=f.floats(out.tracking_error),
                 position_error=out.position_error, reference_state=f.floats(out.reference_state),
                 error_state=f.floats(out.error_state), feedback=f.floats(out.feedback),
                 compute_time_us=out.compute_time_us, compute_cpu_us=out.compute_cpu_us,

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from .run_identity import check_run_id
 from .scenario import Scenario
 
 MODULES = {
@@ -18,14 +19,14 @@ MODULES = {
 
 
 # The parameters each executable declares, with their typed defaults (what `ros2 param list`
-# shows; the node files declare exactly these)
+# shows; the node files declare exactly these). run_id: the node set's run (N40, run_identity.py)
 PARAMETERS = {
-    "plant_simulator": {"scenario": "", "agents": "", "expected_readers": "1", "injected_readers": 0},
-    "recorder": {"output": "", "scenario": "", "agents": "", "teams": "", "topics": ""},
-    "leader_reference": {"scenario": ""},
+    "plant_simulator": {"scenario": "", "agents": "", "expected_readers": "1", "injected_readers": 0, "run_id": 0},
+    "recorder": {"output": "", "scenario": "", "agents": "", "teams": "", "topics": "", "run_id": 0},
+    "leader_reference": {"scenario": "", "run_id": 0},
     # extra_compute_s: an injected delay per control step, for overload tests (bench/overload.py)
     "agent_controller": {"scenario": "", "agents": "", "agent_id": "", "gain_kind": "", "diagnostics_readers": 0,
-                         "extra_compute_s": 0.0},
+                         "extra_compute_s": 0.0, "run_id": 0},
 }
 
 
@@ -109,11 +110,13 @@ def state_readers(sc: Scenario, record: bool) -> str:
 
 
 def node_set(sc: Scenario, scenario_file: str, record: str | None = None, gain_kind: str | None = None,
-             wait_for_start: bool = True) -> list:
+             wait_for_start: bool = True, run_id: int = 0) -> list:
     """Simulator(s) first, then recorder, leader_reference and the controllers
-    (`processes.agents_per_process` agents per process; one per agent by default)."""
+    (`processes.agents_per_process` agents per process; one per agent by default). `run_id`
+    (run_identity.new_run_id(), one per run) is given to every node; 0 gives none (N40)."""
+    run = {"run_id": check_run_id(run_id)} if run_id else {}
     sim = {"scenario": scenario_file, "expected_readers": state_readers(sc, bool(record)),
-           "injected_readers": 1 if record else 0}
+           "injected_readers": 1 if record else 0, **run}
     go = ("--wait-for-start",) if wait_for_start else ()
     out = []
     if sc.cfg["processes"]["simulators"] == "per_team":
@@ -128,10 +131,10 @@ def node_set(sc: Scenario, scenario_file: str, record: str | None = None, gain_k
         which = ({"teams": ",".join(map(str, sc.teams))} if sc.per_team_topics
                  else {"agents": ",".join(sc.agent_ids)})
         out.append(NodeSpec("recorder", "hybrid_team_sim", "recorder", "/",
-                            {"output": record, "scenario": scenario_file, **which}))
+                            {"output": record, "scenario": scenario_file, **which, **run}))
     out.append(NodeSpec("leader_reference", "hybrid_team_control", "leader_reference", "/",
-                        {"scenario": scenario_file}))
-    ctrl = {"scenario": scenario_file, "diagnostics_readers": 1 if record else 0,
+                        {"scenario": scenario_file, **run}))
+    ctrl = {"scenario": scenario_file, "diagnostics_readers": 1 if record else 0, **run,
             **({"gain_kind": gain_kind} if gain_kind else {})}
     n = int(sc.cfg["processes"]["agents_per_process"])
     for g, group in enumerate(controller_groups(sc)):

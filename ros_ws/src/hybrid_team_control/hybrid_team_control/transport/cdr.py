@@ -615,7 +615,6 @@ def _gen_decode(src, fn, type_name, ops, structs, entry, trace, root, elem_fns, 
     conv = ".copy()" if (E == "<") == _LITTLE else ".astype(_DTN_{})"
     state = entry
     for op in ops:
-        f = op.f
         v = f"v{len(var)}"
         var[op.path] = v
         if op.kind == "prim":

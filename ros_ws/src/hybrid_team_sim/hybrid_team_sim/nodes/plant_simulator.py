@@ -15,6 +15,7 @@ import argparse
 import sys
 
 from hybrid_team_control.runtime.node_set import PARAMETERS
+from hybrid_team_control.runtime.run_identity import check_run_id
 from hybrid_team_control.runtime.scenario import ScenarioError, node_scenario
 from hybrid_team_control.transport.node import node_for_main, report_published, shutdown, split_ros_args
 
@@ -61,7 +62,11 @@ def main(argv=None) -> int:
         sim = PlantSimulator(sc, ids)
         readers = _readers(args.expected_readers or node.param("expected_readers"))
         inj = args.injected_readers or node.param("injected_readers")
-        host = SimulatorHost(node, sim, readers, inj)     # PlantSimulator has loaded its kernels
+        run_id = check_run_id(node.param("run_id"))
+        host = SimulatorHost(node, sim, readers, inj, run_id=run_id)     # PlantSimulator has loaded its kernels
+        if not run_id:
+            node.get_logger().warning("no run_id parameter: this run's messages carry no run identity, and "
+                                      "commands of another node set on this domain are not told apart (N40)")
     except (ScenarioError, ValueError, KeyError) as exc:
         print(f"plant_simulator: error: {exc}", file=sys.stderr)
         node.destroy()

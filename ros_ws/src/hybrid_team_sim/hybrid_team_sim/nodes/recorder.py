@@ -116,18 +116,19 @@ def run_recorder(output, topics=None, agents=None, scenario=None, scenario_yaml=
                  clock: bool = True, reference: bool = True, duration: float | None = None,
                  chunk_size: int | None = None, compression: str | None = "default",
                  flush_interval: float | None = None, backend: str = "auto", node=None,
-                 stop=None, log=None, args=None, teams=None) -> dict:
+                 stop=None, log=None, args=None, teams=None, run_id: int = 0) -> dict:
     """Record until `stop` (callable / Event), SIGINT/SIGTERM (main thread only) or `duration`
     seconds. `topics`: extra "topic" or "topic:pkg/msg/Type" specs; `agents`: agent ids whose
     run topics are recorded; `teams`: team indices whose per-team topics are recorded;
     `scenario`: YAML file (or `scenario_yaml` text) stored as metadata, and what is recorded
-    when none of agents / teams / topics is given (`select_topics`).
+    when none of agents / teams / topics is given (`select_topics`); `run_id` (N40) is stored with it
+    (metadata hybrid_team/run_id), so that a reader can tell this run's messages from another's.
     Returns the Recorder summary (+ "ok", "error", "signal")."""
     from hybrid_team_control.transport import create_node, qos
 
     log = log or _print
     from ..recording.mcap_writer import (DEFAULT_CHUNK_SIZE, DEFAULT_COMPRESSION,
-                                         DEFAULT_FLUSH_INTERVAL_S, BagWriter)
+                                         DEFAULT_FLUSH_INTERVAL_S, SCENARIO_METADATA, BagWriter)
     from ..recording.recorder import Recorder
 
     explicit = bool(agents or teams or topics)
@@ -160,8 +161,13 @@ def run_recorder(output, topics=None, agents=None, scenario=None, scenario_yaml=
     rec = None
     error = None
     try:
+        extra = {"scenario_path": str(scenario)} if scenario else {}
+        if run_id:
+            extra["run_id"] = str(run_id)
         if scenario_yaml is not None:
-            writer.add_scenario(scenario_yaml, **({"scenario_path": str(scenario)} if scenario else {}))
+            writer.add_scenario(scenario_yaml, **extra)
+        elif run_id:
+            writer.add_metadata(SCENARIO_METADATA, extra)
         rec = Recorder(writer, specs)
         subs = []
         if own_node:
@@ -258,6 +264,7 @@ def main(argv=None) -> int:
     own, ros_args = split_ros_args(sys.argv[1:] if argv is None else argv)
     ns = build_parser().parse_args(own)
     from hybrid_team_control.runtime.node_set import PARAMETERS
+    from hybrid_team_control.runtime.run_identity import check_run_id
     from hybrid_team_control.transport import create_node
     from hybrid_team_control.transport.node import shutdown
     try:
@@ -281,7 +288,8 @@ def main(argv=None) -> int:
             summary = run_recorder(output, topics=topics, agents=agents, teams=teams, scenario=scenario,
                                    clock=not ns.no_clock, duration=ns.duration,
                                    chunk_size=ns.chunk_size, compression=compression,
-                                   flush_interval=ns.flush_interval, node=node)
+                                   flush_interval=ns.flush_interval, node=node,
+                                   run_id=check_run_id(node.param("run_id")))
         except (ValueError, OSError) as exc:
             print(f"recorder: {exc}", file=sys.stderr)
             return 2

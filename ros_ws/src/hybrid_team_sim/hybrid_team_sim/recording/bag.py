@@ -1268,7 +1268,7 @@ def _load_run_rosbags(p: Path, complete: bool) -> RunData:
             team, index = int(s0["team"]), int(s0["index"])
             role = "leader" if int(s0["role"]) == 0 else "follower"
         a = AgentSeries(agent_id=agent_id, team=team, index=index, role=role)
-        _fill(a, kinds, agent_id, dropped)
+        _fill(a, kinds, agent_id, dropped, recorded_run_id(info.metadata))
         agents[agent_id] = a
     agents = dict(sorted(agents.items(), key=lambda kv: (kv[1].team, kv[1].index, kv[0])))
 
@@ -1396,7 +1396,7 @@ def _load_run_codec(p: Path, complete: bool) -> RunData:
             team, index = int(states.first("team")), int(states.first("index"))
             role = "leader" if int(states.first("role")) == 0 else "follower"
         a = AgentSeries(agent_id=agent_id, team=team, index=index, role=role)
-        _fill_tables(a, kinds, agent_id, dropped)
+        _fill_tables(a, kinds, agent_id, dropped, recorded_run_id(metadata))
         agents[agent_id] = a
     agents = dict(sorted(agents.items(), key=lambda kv: (kv[1].team, kv[1].index, kv[0])))
     if ref_cols is not None:
@@ -1431,7 +1431,7 @@ def _reference_lists(table) -> tuple:
             [{o.agent_id: np.asarray(o.offset, dtype=float) for o in m.offsets} for m in msgs])
 
 
-def _fill_tables(a: AgentSeries, kinds: dict, agent_id: str, dropped: dict) -> None:
+def _fill_tables(a: AgentSeries, kinds: dict, agent_id: str, dropped: dict, run_id: int = 0) -> None:
     """`_fill` for decoded tables (`_ColTable` / `_ObjTable`)."""
     def block(kind, arrays):
         tab = kinds.get(kind)
@@ -1454,6 +1454,9 @@ def _fill_tables(a: AgentSeries, kinds: dict, agent_id: str, dropped: dict) -> N
                                    f"/{agent_id}/{kind} {name}", dropped)
             stacked[name] = (arr, keep)
             keep_all &= keep
+        if run_id and tab.has("run_id"):
+            runs = tab.ints("run_id")
+            keep_all &= _this_run((runs if ident else runs[order]), run_id, f"/{agent_id}/{kind}", dropped)
         out = {name: (arr if keep_all.all() else _reselect(arr, keep, keep_all))
                for name, (arr, keep) in stacked.items()}
 
@@ -1492,7 +1495,24 @@ def _sorted_by_step(msgs):
     return [msgs[i] for i in order], steps[order]
 
 
-def _fill(a: AgentSeries, kinds: dict, agent_id: str, dropped: dict) -> None:
+def _this_run(runs, run_id: int, what: str, dropped: dict):
+    """Mask of the messages of the recorded run (N40): another run's are left out and counted in
+    dropped["<topic> other run"]."""
+    mine = np.asarray(runs) == run_id
+    if not mine.all():
+        dropped[f"{what} other run"] = dropped.get(f"{what} other run", 0) + int((~mine).sum())
+    return mine
+
+
+def recorded_run_id(metadata: dict) -> int:
+    """The run id the recorder stored (metadata hybrid_team/run_id, N40); 0 when none."""
+    try:
+        return int((metadata or {}).get("hybrid_team", {}).get("run_id", 0))
+    except (TypeError, ValueError):
+        return 0
+
+
+def _fill(a: AgentSeries, kinds: dict, agent_id: str, dropped: dict, run_id: int = 0) -> None:
     def block(kind, arrays):
         msgs = kinds.get(kind, [])
         if not msgs:
@@ -1505,6 +1525,8 @@ def _fill(a: AgentSeries, kinds: dict, agent_id: str, dropped: dict) -> None:
             arr, keep = _stack([np.asarray(m[name]) for m in msgs], f"/{agent_id}/{kind} {name}", dropped)
             stacked[name] = (arr, keep)
             keep_all &= keep
+        if run_id and "run_id" in msgs[0]:
+            keep_all &= _this_run([int(m["run_id"]) for m in msgs], run_id, f"/{agent_id}/{kind}", dropped)
         out = {name: (arr if keep_all.all() else _reselect(arr, keep, keep_all))
                for name, (arr, keep) in stacked.items()}
         return msgs, steps, t, keep_all, out
