@@ -133,12 +133,14 @@ def test_malformed_inputs_are_dropped_counted_and_the_node_keeps_running(tmp_pat
     node = create_node("injector", domain_id=dom)
     f = Factory(node)
     pub = node.create_publisher(T_STATE, "/team1/follower1/state")
-    seen = []
+    seen, run = [], []
     node.create_subscription("rosgraph_msgs/msg/Clock", "/clock", lambda m: seen.append(m.clock.sec))
-    assert node.wait_for(lambda: seen and seen[-1] >= 1, 120.0)  # the run is going (t >= 1 s)
+    node.create_subscription(T_STATE, "/team1/leader/state", lambda m: run.append(int(m.run_id)))
+    assert node.wait_for(lambda: seen and seen[-1] >= 1 and run, 120.0)  # the run is going (t >= 1 s)
     aid = "team1/follower1"
-    for bad in ([float("nan")] * 27, [0.0] * 5):
-        pub.publish(f.State(header=f.header(1.0), agent_id=aid, team=1, index=1, role=1, step=10 ** 6, state=bad))
+    for bad in ([float("nan")] * 27, [0.0] * 5):           # malformed, of this run (N40: another's is foreign)
+        pub.publish(f.State(header=f.header(1.0), run_id=run[-1], agent_id=aid, team=1, index=1, role=1,
+                            step=10 ** 6, state=bad))
     th.join(120)
     node.destroy()
     shutdown()

@@ -170,21 +170,20 @@ def test_a_killed_controller_is_not_waited_for_and_its_agent_gets_the_safe_input
         assert a.position_error.max() <= b.position_error.max() + 0.05, aid
 
 
-def test_a_respawned_controller_rejoins_and_the_launch_reports_it(tmp_path, each_backend):
+def test_a_respawned_controller_rejoins_catches_up_and_the_launch_reports_it(tmp_path, each_backend):
     """processes.respawn: the launcher restarts the killed controller after the backoff; the
-    simulator holds / falls back for its agent meanwhile and waits for it again once its writer is
-    alive; the agent is controlled again (statuses back to integrated, position error back down).
-    The formation moves at 0.03 m/s here: the run does not wait for the restart (2-4 s of wall time,
-    3-12 s simulated), and a follower left 1.2 m behind at the scenario's 0.15 m/s is outside the
-    region its gain is certified for and diverged after rejoining (NOTES N39, not done)."""
-    form = yaml.safe_load(SMALL.read_text())["formation"]
-    form["leader_path"]["speed"] = 0.03
-    scen = _scenario(tmp_path, duration=20.0, formation=form,
+    simulator holds / falls back for its agent meanwhile (the run does not wait: the formation moves
+    on at the scenario's 0.15 m/s and leaves the standing follower behind) and waits for it again
+    once its writer is alive. The new controller starts its reference model at the follower's
+    measured pose and catches up (N41): no divergence, the follower within 5 cm of its catching-up
+    reference throughout, its distance to the formation at least halved by the end."""
+    from hybrid_team_sim.report.metrics import reference_input, resolve_config
+    scen = _scenario(tmp_path, duration=30.0,
                      processes={"respawn": {"enabled": True, "max_restarts": 2, "backoff": 0.5}})
     bag = tmp_path / "respawn.mcap"
     L, th, out = _start(tmp_path, scen, bag)
     _kill_at(L, "agent_controller_team1_follower1", 1.6)
-    th.join(600)
+    th.join(900)
     s = out["summary"]
     assert s["completed"] and not s["failed"]
     assert ("agent_controller_team1_follower1", -9) in out["died"]
@@ -201,8 +200,14 @@ def test_a_respawned_controller_rejoins_and_the_launch_reports_it(tmp_path, each
     gap = np.flatnonzero(np.diff(a.diag_step) > 1)
     assert gap.size >= 1                                        # a hole in its diagnostics ...
     rejoin = a.diag_t[gap[0] + 1]
-    after = a.position_error[a.diag_t > rejoin + 3.0]
-    assert after.size > 50 and after[-1] < 0.2                 # ... then it controls again
+    after = a.position_error[a.diag_t >= rejoin]
+    assert after.size > 500 and after.max() < 0.05, after.max()          # ... then it tracks again
+    rt, r, how = reference_input(run, a, resolve_config())     # the formation's r(t) (30)
+    assert "recorded" in how, how
+    ef = np.hypot(a.state[:, 12] - np.interp(a.state_t, rt, r[:, 0]),
+                  a.state[:, 13] - np.interp(a.state_t, rt, r[:, 1]))
+    at_rejoin, end = ef[a.state_t >= rejoin][0], ef[-1]
+    assert end < max(0.05, 0.5 * at_rejoin), (at_rejoin, end)
 
 
 def test_recorder_sigkill_leaves_a_readable_bag_and_report_works(tmp_path):

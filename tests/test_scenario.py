@@ -91,6 +91,11 @@ def test_small_scenario_builds_the_agent_set(tmp_path):
     (lambda c: c.update(failure={"hold_steps": 2.5}), "failure.hold_steps"),
     (lambda c: c.update(failure={"fallback": "stop"}), "failure.fallback"),
     (lambda c: c.update(failure={"retries": 1}), "failure: unknown key 'retries'"),
+    (lambda c: c.update(failure={"rejoin_speed": 0}), "failure.rejoin_speed"),
+    (lambda c: c.update(failure={"rejoin_speed": 50.0}), "failure.rejoin_speed: expected 0.001 to 10 m/s"),
+    (lambda c: c.update(failure={"rejoin_yaw_rate": [1]}), "failure.rejoin_yaw_rate"),
+    (lambda c: c.update(failure={"rejoin_min_time": 1e4}), "failure.rejoin_min_time"),
+    (lambda c: c.update(failure={"rejoin_after_gap": 0.001}), "failure.rejoin_after_gap: expected 0.02 to 600 s"),
 ])
 def test_bad_scenarios_are_refused_with_file_and_key(tmp_path, mutate, match):
     p = _write(tmp_path, mutate)
@@ -101,7 +106,9 @@ def test_bad_scenarios_are_refused_with_file_and_key(tmp_path, mutate, match):
 
 def test_failure_policy_and_respawn_defaults_and_partial_sections(tmp_path):
     sc = load_scenario(_write(tmp_path, lambda c: None))
-    assert sc.cfg["failure"] == {"hold_steps": 20, "fallback": "safe_input"}
+    assert sc.cfg["failure"] == {"hold_steps": 20, "fallback": "safe_input", "rejoin_speed": 0.1,
+                                 "rejoin_yaw_rate": 0.3, "rejoin_min_time": 1.0, "rejoin_after_gap": 0.5}
+    assert sc.rejoin.speed == 0.1 and sc.rejoin.after_gap == 0.5
     assert sc.respawn == {"enabled": False, "max_restarts": 3, "backoff": 1.0}
     assert sc.cfg["lockstep"]["liveliness_lease"] == 0.5
     sc = load_scenario(_write(tmp_path, lambda c: c.update(processes={"respawn": {"enabled": True}})))

@@ -161,13 +161,16 @@ def test_a_malformed_array_element_is_dropped_and_counted_the_others_are_used(tm
     f = Factory(node)
     Array = node.message_type("hybrid_team_msgs/msg/AgentStateArray")
     pub = node.create_publisher("hybrid_team_msgs/msg/AgentStateArray", "/team1/states")
-    seen = []
+    seen, run = [], []
     node.create_subscription("rosgraph_msgs/msg/Clock", "/clock", lambda m: seen.append(m.clock.sec))
-    assert node.wait_for(lambda: seen and seen[-1] >= 1, 120.0)      # the run is going (t >= 1 s)
-    bad = [f.State(header=f.header(1.0), agent_id="team1/follower1", team=1, index=1, role=1, step=10 ** 6,
-                   state=[float("nan")] * 27),
-           f.State(header=f.header(1.0), agent_id="team1/follower2", team=1, index=2, role=1, step=10 ** 6,
-                   state=[0.0] * 5)]
+    node.create_subscription("hybrid_team_msgs/msg/AgentStateArray", "/team1/states",
+                             lambda m: run.extend(int(s.run_id) for s in m.states))
+    assert node.wait_for(lambda: seen and seen[-1] >= 1 and run, 120.0)      # the run is going (t >= 1 s)
+    rid = run[-1]                           # malformed elements of this run (N40: another's are foreign)
+    bad = [f.State(header=f.header(1.0), run_id=rid, agent_id="team1/follower1", team=1, index=1, role=1,
+                   step=10 ** 6, state=[float("nan")] * 27),
+           f.State(header=f.header(1.0), run_id=rid, agent_id="team1/follower2", team=1, index=2, role=1,
+                   step=10 ** 6, state=[0.0] * 5)]
     pub.publish(Array(header=f.header(1.0), states=bad))
     th.join(120)
     node.destroy()

@@ -3,7 +3,9 @@
 Each control step k: the reference input r(t_k) from the broadcast r_{0,1}(t_k) and the agent's own
 offset d(t_k) ((29)/(30)); the reference model state X_r integrated locally ((27)/(28), exact ZOH);
 the error state e of (43)/(44); the PDC feedback u = sum_k h_k K_k e (69); the torque
-U = tau_inv + tau_fb of the control split (46)-(51).
+U = tau_inv + tau_fb of the control split (46)-(51). A controller that joins a running formation
+(mid-run start, or no state for `rejoin.after_gap`) catches up along a bounded Δ(t) added to r
+(control/rejoin.py, N41) instead of starting at the formation's steady state.
 """
 from __future__ import annotations
 
@@ -17,6 +19,7 @@ import numpy as np
 from ..control.error_system import FollowerErrorSystem, LeaderErrorSystem
 from ..control.gait import Gait
 from ..control.pdc import PDCLaw
+from ..control.rejoin import CatchUp, RejoinPolicy
 from ..control import reference_kernels as rk
 from ..control.reference import N_R, ReferenceModel
 from ..models.biped import Biped
@@ -111,7 +114,7 @@ class AgentController:
     """One agent's controller (leader: tractor-trailer, follower: biped)."""
 
     def __init__(self, agent_id: str, role: str, gains: PDCLaw, error_system, reference_model: ReferenceModel,
-                 hitch_length: float, control_period: float):
+                 hitch_length: float, control_period: float, rejoin: RejoinPolicy | None = None):
         if role not in STATE_SIZE:
             raise ValueError(f"{agent_id}: role must be 'leader' or 'follower', got {role!r}")
         if gains.agent_type != role:
@@ -132,12 +135,17 @@ class AgentController:
         self.last_step = None
         self.stale_steps = 0
         self.last_error = ""
+        self.rejoin = rejoin or RejoinPolicy()
+        self.catch_up = None          # CatchUp while joining a running formation (N41)
+        self.rejoins = 0
 
     @classmethod
-    def create(cls, agent_id: str, role: str, gains_path, control_period: float, gait_params=None):
+    def create(cls, agent_id: str, role: str, gains_path, control_period: float, gait_params=None,
+               rejoin: RejoinPolicy | None = None):
         """Build from the package's nominal model and a gain artifact (refused if stale): the
         reference model runs at the rate the gains were designed for (artifact.DesignContract); a
-        follower walks with `gait_params` (GaitParams; default its defaults)."""
+        follower walks with `gait_params` (GaitParams; default its defaults); `rejoin`: how it
+        catches up when it joins a running formation (N41)."""
         if role == "leader":
             model = TractorTrailer(load_tractor_trailer())
             es = LeaderErrorSystem(model)
@@ -149,7 +157,7 @@ class AgentController:
         gains = PDCLaw(gains_path, expected_model_hash=model.model_hash)
         reference_rate = gains.contract.reference_rate
         es.A_r, es.B_r = -reference_rate * np.eye(N_R), reference_rate * np.eye(N_R)
-        return cls(agent_id, role, gains, es, ReferenceModel(rate=reference_rate), hitch, control_period)
+        return cls(agent_id, role, gains, es, ReferenceModel(rate=reference_rate), hitch, control_period, rejoin)
 
     # ------------------------------------------------------------------ inputs
     def drop(self, reason: str) -> None:
@@ -196,16 +204,28 @@ class AgentController:
             s = self.refs.latest_before(t)
             self.stale_steps += 1
         # r: (29) r_{0,i} = r_{0,1} + d_{0,i}, (30) r_{j,i} = trailer point of r_{0,i} + d_{j,i}; X_r
-        # (27)/(28): the ZOH step from the last step, or the steady state at the start / on
-        # rejoining (Remark 1); one compiled call (design/reference_kernels.py)
+        # (27)/(28): the ZOH step from the last step, or the steady state at the start (Remark 1);
+        # one compiled call (design/reference_kernels.py). Joining a running formation (a start
+        # after step 0, or a gap of rejoin.after_gap): r + Δ(t), from the measured pose (N41)
         rm, r, X_r = self.ref_model, np.empty(N_R), np.empty(N_R)
         S = rm.steady_state_gain
-        if self.X_r is None or self.t_last is None or not (t > self.t_last):
+        gap = self.t_last is not None and t - self.t_last > self.rejoin.after_gap
+        if self.X_r is None or self.t_last is None or not (t > self.t_last) or gap:
             restart, (Ad, Bd), X_prev, r_prev = True, (S, S), r, r        # (Ad, Bd, X_prev, r_prev unused)
         else:
             restart, (Ad, Bd), X_prev, r_prev = False, rm.zoh(t - self.t_last), self.X_r, self.r_last
         rk.reference_step(s.r01, s.offset, self.role == "follower", self.hitch_length, restart,
                           Ad, Bd, S, X_prev, r_prev, X_r, r)
+        if restart:
+            self.catch_up = CatchUp(self.role == "follower", X, r, t, self.rejoin) if step > 0 else None
+            self.rejoins += step > 0
+        if self.catch_up is not None:
+            if self.catch_up.done(t):
+                self.catch_up = None
+            else:
+                r += self.catch_up.offset(t, r)
+                if restart:
+                    X_r[:] = S @ r                   # the steady state of r + Δ: the measured pose
         self.X_r, self.t_last, self.r_last = X_r, t, r
         self.last_step = max(step, self.last_step if self.last_step is not None else step)
         if self.role == "follower" and self.gains.single:      # compiled path, one PDC gain (N18)

@@ -42,7 +42,7 @@ class ControllerHost:
         for aid in agent_ids:
             spec = scenario.agent(aid)
             self.ctrl[aid] = AgentController.create(aid, spec.role, spec.gains[gain_kind], scenario.control_period,
-                                                    gait_params=scenario.gait_params)
+                                                    gait_params=scenario.gait_params, rejoin=scenario.rejoin)
         per_team = scenario.per_team_topics
         self.cmd_out = Outbox(node, "command", agent_ids, per_team, scenario.command_qos(writer=True))   # liveliness (N39)
         self.diag_out = Outbox(node, "diagnostics", agent_ids, per_team, qos.STREAM)

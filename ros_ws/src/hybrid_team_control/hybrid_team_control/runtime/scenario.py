@@ -14,6 +14,7 @@ import numpy as np
 import yaml
 
 from ..control.gait_params import GaitParams
+from ..control.rejoin import RejoinPolicy
 from ..control.reference import FormationPlan
 from ..models.params import load_biped, load_tractor_trailer, parse_yaml
 from ..models.validation import positive_scalar, require_keys
@@ -30,8 +31,12 @@ DEFAULTS = {
     # wall clock); the simulator stops waiting for an agent whose writer lost it (NOTES N39)
     "lockstep": {"mode": "lockstep", "timeout": 1.0, "start_timeout": 60.0, "liveliness_lease": 0.5},
     # an agent whose controller is gone: its last torque held for hold_steps, then `fallback`:
-    # safe_input (leader: brake to standstill, biped: hold the standing posture) or hold (N39)
-    "failure": {"hold_steps": 20, "fallback": "safe_input"},
+    # safe_input (leader: brake to standstill, biped: hold the standing posture) or hold (N39);
+    # a controller that joins a running formation (respawned, or no state for rejoin_after_gap s)
+    # catches up from its agent's pose at most rejoin_speed m/s / rejoin_yaw_rate rad/s faster
+    # than the formation, in at least rejoin_min_time s (N41)
+    "failure": {"hold_steps": 20, "fallback": "safe_input", "rejoin_speed": 0.1, "rejoin_yaw_rate": 0.3,
+                "rejoin_min_time": 1.0, "rejoin_after_gap": 0.5},
     "plant": {"model_mismatch": True, "divergence_bound": 1.0e4},
     "disturbance": {"variance": 0.0, "channels": "velocity", "steps": []},
     "coupling": {"gain": 0.0, "channels": "velocity"},
@@ -101,6 +106,13 @@ class Scenario:
     def gait_params(self) -> GaitParams:
         """The followers' gait (N22, N29): GaitParams defaults overridden by the `gait:` section."""
         return GaitParams(**self.cfg["gait"])
+
+    @property
+    def rejoin(self) -> RejoinPolicy:
+        """How a controller joining the running formation catches up (failure.rejoin_*, N41)."""
+        fl = self.cfg["failure"]
+        return RejoinPolicy(speed=float(fl["rejoin_speed"]), yaw_rate=float(fl["rejoin_yaw_rate"]),
+                            min_time=float(fl["rejoin_min_time"]), after_gap=float(fl["rejoin_after_gap"]))
 
     @property
     def digest(self) -> str:
@@ -305,6 +317,11 @@ def _build(path: Path, text: str, cfg: dict) -> Scenario:
             raise ScenarioError(f"{w}: failure.hold_steps: expected an integer in 0..100000, got {hs!r}")
         if fl["fallback"] not in ("safe_input", "hold"):
             raise ScenarioError(f"{w}: failure.fallback: expected 'safe_input' or 'hold', got {fl['fallback']!r}")
+        for key, lo, hi, unit in (("rejoin_speed", 1e-3, 10.0, "m/s"), ("rejoin_yaw_rate", 1e-3, 10.0, "rad/s"),
+                                  ("rejoin_min_time", 0.01, 600.0, "s"), ("rejoin_after_gap", 2.0 / rate, 600.0, "s")):
+            v = positive_scalar(f"{w}: failure.{key}", fl[key])
+            if not lo <= v <= hi:
+                raise ScenarioError(f"{w}: failure.{key}: expected {lo:g} to {hi:g} {unit}, got {fl[key]!r}")
         if isinstance(cfg["seed"], bool) or not isinstance(cfg["seed"], int) or cfg["seed"] < 0:
             raise ScenarioError(f"{w}: seed: expected an integer >= 0, got {cfg['seed']!r}")
         if not isinstance(cfg["plant"]["model_mismatch"], bool):
