@@ -176,7 +176,8 @@ def test_a_respawned_controller_rejoins_catches_up_and_the_launch_reports_it(tmp
     on at the scenario's 0.15 m/s and leaves the standing follower behind) and waits for it again
     once its writer is alive. The new controller starts its reference model at the follower's
     measured pose and catches up (N41): no divergence, the follower within 5 cm of its catching-up
-    reference throughout, its distance to the formation at least halved by the end."""
+    reference throughout, its distance to the formation at the end within 0.1 m of what the
+    planned catch-up leaves (a 1-2 m gap takes 20-40 s at 0.1 m/s: the run may end first)."""
     from hybrid_team_sim.report.metrics import reference_input, resolve_config
     scen = _scenario(tmp_path, duration=30.0,
                      processes={"respawn": {"enabled": True, "max_restarts": 2, "backoff": 0.5}})
@@ -207,7 +208,13 @@ def test_a_respawned_controller_rejoins_catches_up_and_the_launch_reports_it(tmp
     ef = np.hypot(a.state[:, 12] - np.interp(a.state_t, rt, r[:, 0]),
                   a.state[:, 13] - np.interp(a.state_t, rt, r[:, 1]))
     at_rejoin, end = ef[a.state_t >= rejoin][0], ef[-1]
-    assert end < max(0.05, 0.5 * at_rejoin), (at_rejoin, end)
+    # on the planned catch-up (N41): |Δ| = δ0 σ(τ) left at the end, T from the policy's peak speed
+    pol = load_scenario(scen).rejoin
+    T = max(pol.min_time, 15 * at_rejoin / (8 * pol.speed))
+    tau = min(1.0, (a.state_t[-1] - rejoin) / T)
+    planned = at_rejoin * (1 - tau ** 3 * (10 - 15 * tau + 6 * tau ** 2))
+    assert at_rejoin > 0.1 and end < at_rejoin - 0.5 * (at_rejoin - planned), (at_rejoin, planned, end)
+    assert end < planned + 0.1, (at_rejoin, planned, end)
 
 
 def test_recorder_sigkill_leaves_a_readable_bag_and_report_works(tmp_path):
