@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from hybrid_team_control.transport import msg_defs
-from hybrid_team_sim.recording import bag
+from hybrid_team_sim.recording import bag, codec_decoder
 from hybrid_team_sim.recording.bag import BagError, iter_messages, load_run
 from hybrid_team_sim.recording.mcap_writer import BagWriter
 from hybrid_team_sim.recording.run_data import RunData
@@ -96,7 +96,7 @@ def test_codec_loader_equals_rosbags_on_a_recorded_run(run_file, tables):
 def test_message_by_message_path_equals_rosbags_too(run_file, monkeypatch, tables):
     def no_columns(*a, **k):
         raise ValueError("disabled")
-    monkeypatch.setattr(bag, "_Columns", no_columns)
+    monkeypatch.setattr(codec_decoder, "_Columns", no_columns)
     both(run_file)
     assert set(tables) == {"_ObjTable"}
 
@@ -300,9 +300,9 @@ def test_unknown_and_older_types_fall_back_to_rosbags(tmp_path):
                                                               "v": np.arange(k % 4, dtype=np.int32)}))
     path = tmp_path / "u.mcap"
     _custom_file(path, schemas, msgs)
-    assert bag._codec_for(DIAG, "ros2msg", old_diag.encode()) is None        # layout differs
-    assert bag._codec_for(STATE, "ros2msg", state_text.encode()) is not None  # comments only
-    assert bag._codec_for("custom_msgs/msg/Thing", "ros2msg", custom.encode()) is None
+    assert codec_decoder._codec_for(DIAG, "ros2msg", old_diag.encode()) is None        # layout differs
+    assert codec_decoder._codec_for(STATE, "ros2msg", state_text.encode()) is not None  # comments only
+    assert codec_decoder._codec_for("custom_msgs/msg/Thing", "ros2msg", custom.encode()) is None
     run = both(path)
     a = run.agents["team1/leader"]
     assert np.isnan(a.compute_cpu_us).all() and a.position_error.size == 20

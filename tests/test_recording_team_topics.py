@@ -8,7 +8,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from hybrid_team_sim.recording import bag
+from hybrid_team_sim.recording import bag, codec_decoder
 from hybrid_team_sim.recording.bag import load_run
 from hybrid_team_sim.recording.mcap_writer import BagWriter
 from hybrid_team_sim.recording.recorder import (TEAM_TOPIC_TYPES, run_topics, team_topic_kind,
@@ -245,7 +245,7 @@ def test_per_team_message_by_message_path_too(files, monkeypatch, tables):
 
     def no_columns(*a, **k):
         raise ValueError("disabled")
-    monkeypatch.setattr(bag, "_Columns", no_columns)
+    monkeypatch.setattr(codec_decoder, "_Columns", no_columns)
     same_run(load_run(per_agent, decoder="rosbags"), load_run(per_team))
     assert "team:_ColTable" not in tables and "team:_ObjTable" in tables
 
