@@ -33,6 +33,7 @@ from ..models.biped import S5, Biped
 from ..models.tractor_trailer import TractorTrailer
 from ..models.validation import as_vector
 from . import follower_kernels as fk
+from .angles import wrap_angle
 from . import leader_kernels as lk
 
 N_REF = 9
@@ -45,11 +46,6 @@ S6 = np.hstack([np.eye(3), np.zeros((3, 6))])                       # (40)
 # q~_red = S5[8:, :8] q_task + S5[8:, 8:] q_red (rows 9..12 of S5); the redundant joints that keep
 # q~_red constant move with  qdot_red = RED_FROM_TASK qdot_task  (S12 of (51))
 RED_FROM_TASK = -np.linalg.solve(S5[8:, 8:], S5[8:, :8])
-
-
-def wrap_angle(a):
-    """Wrap to [-pi, pi)."""
-    return (np.asarray(a) + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def default_reference_matrices(rate: float = 10.0):

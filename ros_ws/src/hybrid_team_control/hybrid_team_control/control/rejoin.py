@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..models.validation import positive_scalar
+from .angles import wrap_angle
 
 
 @dataclass(frozen=True)
@@ -42,10 +43,6 @@ class RejoinPolicy:
             positive_scalar(f"rejoin {name}", getattr(self, name))
 
 
-def _wrap(a):
-    return (np.asarray(a) + math.pi) % (2.0 * math.pi) - math.pi
-
-
 class CatchUp:
     """Δ(t) of one rejoin, for the reference input of a leader or a follower."""
 
@@ -57,11 +54,11 @@ class CatchUp:
             pose, ref = np.asarray(X[0:4], dtype=float), r[0:4]
             angles = [2, 3]
         d = pose - ref
-        d[angles] = _wrap(d[angles])
+        d[angles] = wrap_angle(d[angles])
         self.follower, self.delta0, self.t0 = follower, d, float(t0)
-        dist = float(np.hypot(d[0], d[1]))
         ang = float(np.max(np.abs(d[angles])))
-        self.T = max(policy.min_time, 15.0 * dist / (8.0 * policy.speed), 15.0 * ang / (8.0 * policy.yaw_rate))
+        self.T = max(policy.min_time, 15.0 * self.distance / (8.0 * policy.speed),
+                     15.0 * ang / (8.0 * policy.yaw_rate))
 
     @property
     def distance(self) -> float:
