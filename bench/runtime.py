@@ -79,8 +79,8 @@ def main(argv=None) -> int:
         scen.write_text(yaml.safe_dump(cfg, sort_keys=False))
         sc = load_scenario(scen)
         print(f"scenario {sc.name}: {len(sc.agents)} agents, {a.duration:g} s at {1 / sc.control_period:g} Hz, "
-              f"{sc.cfg['processes']['agents_per_process']} agent(s) per controller process, simulators "
-              f"{sc.cfg['processes']['simulators']}, topics {topics}, mode {mode}; load average {os.getloadavg()[0]:.1f}")
+              f"{sc.processes.agents_per_process} agent(s) per controller process, simulators "
+              f"{sc.processes.simulators}, topics {topics}, mode {mode}; load average {os.getloadavg()[0]:.1f}")
         bag = tmp / f"run_{topics}_{mode}_{backend}_{executor}.mcap"
         t0 = time.perf_counter()
         res = launch(scen, record=str(bag), domain_id=random.randint(1, 100), localhost=True, log=lambda m: None)

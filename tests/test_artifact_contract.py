@@ -85,7 +85,7 @@ def test_a_team_larger_than_the_design_is_refused_or_accepted_with_a_stated_exce
                                             r"this scenario has gain 0.01 from 7 .* exceeded 1.18x.*coupling_excess: 1.19"):
         load_scenario(_scenario(tmp_path, 8))              # 7 coupled: sqrt(7/5) = 1.18
     sc = load_scenario(_scenario(tmp_path, 8, excess=1.19))
-    assert sc.cfg["gains"]["coupling_excess"] == 1.19
+    assert sc.config.gains.coupling_excess == 1.19
     with pytest.raises(ScenarioError, match="coupling gain 0.01 from 2 coupled agents; this scenario has gain 0.02 from 1"):
         load_scenario(_scenario(tmp_path, 2, coupling_gain=0.02))     # leaders: sqrt(1/2) * 2 = 1.41
     load_scenario(_scenario(tmp_path, 2, coupling_gain=0.0))          # no coupling: nothing to bound

@@ -4,6 +4,7 @@ of the design YAML and of a gain artifact are each accepted with finite values, 
 loader's own error naming what is wrong; never another exception, never a numpy warning.
 (Message bytes are fuzzed in test_cdr.py: truncated and garbage samples.)"""
 import copy
+import dataclasses
 import math
 import tempfile
 import warnings
@@ -101,7 +102,7 @@ def test_generated_scenarios_are_loaded_with_finite_values_or_refused(ops):
         except ScenarioError as exc:
             assert str(SMALL.resolve()) in str(exc) or str(SMALL) in str(exc), str(exc)   # names the file
             return
-    assert _finite_numbers(sc.cfg)
+    assert _finite_numbers(sc.raw) and _finite_numbers(dataclasses.asdict(sc.config))
     assert sc.agents and sc.n_steps >= 1 and sc.control_period > 0
 
 

@@ -332,11 +332,11 @@ def test_relative_gains_resolve_against_the_checkout_from_anywhere(tmp_path, mon
     monkeypatch.chdir(tmp_path)
     assert resources.source_roots()[0] == SRC / "hybrid_team_control" and REPO in resources.source_roots()
     sc = load_scenario(_small_copy(tmp_path))
-    assert Path(sc.cfg["gains"]["dir"]) == REPO / "design" / "gains"
+    assert sc.gains_dir == REPO / "design" / "gains"
     # the scenario's own folder comes first
     (tmp_path / "scn" / "design" / "gains").mkdir(parents=True)
     sc = load_scenario(_small_copy(tmp_path), check_gain_files=False)
-    assert Path(sc.cfg["gains"]["dir"]) == tmp_path / "scn" / "design" / "gains"
+    assert sc.gains_dir == tmp_path / "scn" / "design" / "gains"
 
 
 def test_missing_gains_folder_names_every_place_searched(tmp_path, monkeypatch):

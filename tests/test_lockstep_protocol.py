@@ -48,7 +48,7 @@ class NodeSet:
         ref_run = run_id if reference_run_id is None else reference_run_id
         ref_node = bus.node("leader_reference")
         f, ref = Factory(ref_node), LeaderReference(sc.plan(), sc.control_period,
-                                                    int(sc.cfg["rates"]["reference_lookahead"]), n_steps)
+                                                    sc.rates.reference_lookahead, n_steps)
         pub = ref_node.create_publisher(T_REF, "/formation/reference", REFERENCE_QOS)
         clock = {"t": None}
 
@@ -65,7 +65,7 @@ class NodeSet:
                                   offsets=[f.Offset(agent_id=a, offset=f.floats(v)) for a, v in offs.items()]))
         ref_node.loop.append(publish_due)
         self.hosts = []
-        n = int(sc.cfg["processes"]["agents_per_process"])
+        n = sc.processes.agents_per_process
         for g in range(0, len(sc.agent_ids), n):
             node = bus.node(f"agent_controllers_{g}")
             h = ControllerHost(node, sc, sc.agent_ids[g:g + n], sc.gain_kind, pending_timeout,

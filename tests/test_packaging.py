@@ -121,7 +121,7 @@ if not out["errors"]:
     out["share_dir"] = str(resources.share_dir())
     out["source_roots"] = [str(p) for p in resources.source_roots()]
     out["default_scenario"] = str(default_scenario())
-    out["gains_dir"] = load_scenario(default_scenario()).cfg["gains"]["dir"]
+    out["gains_dir"] = str(load_scenario(default_scenario()).gains_dir)
     out["msg_file"] = str(msg_defs.find_msg_file("hybrid_team_msgs/msg/AgentStateArray"))
     out["sys_path"] = sys.path
     if len(sys.argv) > 2 and sys.argv[2] == "msgs":

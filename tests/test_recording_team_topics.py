@@ -342,11 +342,11 @@ def test_recorder_selects_team_topics_in_per_team_mode(tmp_path):
     for mode in (None, "per_agent"):
         sc = load_scenario(_scenario_file(tmp_path, mode), check_gain_files=False)
         assert recorder_node.select_topics(scenario=sc) == run_topics(sc.agent_ids)
-    # a scenario object without the processes.topics key: per agent
-    fake = SimpleNamespace(cfg={"processes": {}}, agents=[SimpleNamespace(team=2), SimpleNamespace(team=1)],
+    # any object with the Scenario's per_team_topics, agents and agent_ids
+    fake = SimpleNamespace(per_team_topics=False, agents=[SimpleNamespace(team=2), SimpleNamespace(team=1)],
                            agent_ids=["team1/leader"])
     assert recorder_node.select_topics(scenario=fake) == run_topics(["team1/leader"])
-    fake.cfg["processes"]["topics"] = "per_team"
+    fake.per_team_topics = True
     assert recorder_node.select_topics(scenario=fake) == glob + team_topics([1, 2])
     # explicit --teams (ints or the strings of a ROS parameter), with --agents / --topics
     assert recorder_node.select_topics(teams=[2]) == glob + team_topics([2])

@@ -11,7 +11,9 @@ from hybrid_team_control.artifact import write_artifact
 from hybrid_team_control.models.biped import Biped
 from hybrid_team_control.models.params import load_biped, load_tractor_trailer
 from hybrid_team_control.models.tractor_trailer import TractorTrailer
+from hybrid_team_control.control.rejoin import RejoinPolicy
 from hybrid_team_control.runtime.scenario import ScenarioError, check_gains, load_scenario
+from hybrid_team_control.runtime.scenario_config import Respawn
 
 SMALL = "tests/data/scenario_small.yaml"
 
@@ -106,13 +108,12 @@ def test_bad_scenarios_are_refused_with_file_and_key(tmp_path, mutate, match):
 
 def test_failure_policy_and_respawn_defaults_and_partial_sections(tmp_path):
     sc = load_scenario(_write(tmp_path, lambda c: None))
-    assert sc.cfg["failure"] == {"hold_steps": 20, "fallback": "safe_input", "rejoin_speed": 0.1,
-                                 "rejoin_yaw_rate": 0.3, "rejoin_min_time": 1.0, "rejoin_after_gap": 0.5}
-    assert sc.rejoin.speed == 0.1 and sc.rejoin.after_gap == 0.5
-    assert sc.respawn == {"enabled": False, "max_restarts": 3, "backoff": 1.0}
-    assert sc.cfg["lockstep"]["liveliness_lease"] == 0.5
+    assert (sc.failure.hold_steps, sc.failure.fallback) == (20, "safe_input")
+    assert sc.rejoin == RejoinPolicy(speed=0.1, yaw_rate=0.3, min_time=1.0, after_gap=0.5)
+    assert sc.respawn == Respawn(enabled=False, max_restarts=3, backoff=1.0)
+    assert sc.lockstep.liveliness_lease == 0.5
     sc = load_scenario(_write(tmp_path, lambda c: c.update(processes={"respawn": {"enabled": True}})))
-    assert sc.respawn == {"enabled": True, "max_restarts": 3, "backoff": 1.0}     # the rest defaulted
+    assert sc.respawn == Respawn(enabled=True, max_restarts=3, backoff=1.0)     # the rest defaulted
     w, r = sc.command_qos(writer=True), sc.command_qos(writer=False)
     assert w.liveliness_lease == r.liveliness_lease == 0.5 and w.depth == 1000 and r.depth == 10
 
@@ -147,7 +148,7 @@ def test_the_gait_section_sets_the_followers_gait(tmp_path):
     before anything starts (N29), a certified one (or 0, the gait of N22) is accepted."""
     from hybrid_team_control.runtime.controller import AgentController
     sc = load_scenario(_write(tmp_path, lambda c: None))
-    assert sc.gait_params.position_gain == 0.5 and sc.cfg["gait"]["step_period"] == 0.4     # the defaults
+    assert sc.gait_params.position_gain == 0.5 and sc.gait_params.step_period == 0.4     # the defaults
     for bad, match in (({"stride": 0.1}, r"s.yaml: gait.stride: unknown key"),
                        ({"position_gain": "fast"}, r"s.yaml: gait.position_gain: expected a number"),
                        ({"position_gain": -1.0}, r"s.yaml: gait.position_gain: invalid value")):

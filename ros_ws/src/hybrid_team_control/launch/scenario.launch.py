@@ -48,10 +48,10 @@ def node_actions(path: str, record, gain_kind, backend: str, run_id: str = "") -
     rs = sc.respawn                  # processes.respawn: launch's own respawn (a fixed delay)
 
     def respawn(spec) -> dict:
-        if not (rs["enabled"] and spec.respawnable):
+        if not (rs.enabled and spec.respawnable):
             return {}
-        return {"respawn": True, "respawn_delay": float(rs["backoff"]),
-                "respawn_max_retries": int(rs["max_restarts"])}
+        return {"respawn": True, "respawn_delay": rs.backoff,
+                "respawn_max_retries": int(rs.max_restarts)}
     nodes = [Node(package=s.package, executable=s.executable, name=s.name, namespace=s.namespace,
                   parameters=[dict(s.parameters)], arguments=list(s.arguments), output="screen",
                   additional_env=env, **respawn(s))

@@ -57,13 +57,13 @@ def run_demo(out_dir, controller: str = "both", duration: float | None = None, s
     log("[demo] computing metrics and figures from the recorded MCAP ...")
     sc = load_scenario(scen, check_gain_files=False).with_overrides(duration=duration)
     extra = []
-    steps = sc.cfg["disturbance"]["steps"]
+    steps = sc.config.disturbance.steps
     if steps:                                  # the H-inf vs H2 comparison window: the first step load
-        t0, t1 = float(steps[0]["start"]), float(steps[0]["end"])
+        t0, t1 = steps[0].start, steps[0].end
         end = min(sc.duration, t1 + (t1 - t0))
         if end > t0:                           # (a load after a shortened run's end: no window)
             extra = ["--step-window", str(t0), str(end)]
-    rc = report_main([*bags, "--out", str(out), "--labels", *kinds, "--gains-dir", sc.cfg["gains"]["dir"],
+    rc = report_main([*bags, "--out", str(out), "--labels", *kinds, "--gains-dir", str(sc.gains_dir),
                       *extra])
     if rc != 0:
         raise RuntimeError(f"report failed (exit {rc})")

@@ -20,7 +20,7 @@ def run_inprocess(sc: Scenario, n_steps: int | None = None, gain_kind: str | Non
     kind = gain_kind or sc.gain_kind
     n = sc.n_steps if n_steps is None else int(n_steps)
     sim = PlantSimulator(sc)
-    ref = LeaderReference(sc.plan(), sc.control_period, int(sc.cfg["rates"]["reference_lookahead"]), n)
+    ref = LeaderReference(sc.plan(), sc.control_period, sc.rates.reference_lookahead, n)
     ctrl = {a.agent_id: AgentController.create(a.agent_id, a.role, a.gains[kind], sc.control_period,
                                                gait_params=sc.gait_params)
             for a in sc.agents}

@@ -184,15 +184,15 @@ class Launch:
                 tail = "\n    ".join(p.lines[-8:])
                 self.log(f"launch: node {p.name} died (exit {p.popen.returncode})" + (f":\n    {tail}" if tail else ""))
                 rs = self.respawn
-                if self.started and rs["enabled"] and p.executable in RESPAWNABLE:
-                    if p.restarts < rs["max_restarts"]:
-                        delay = float(rs["backoff"]) * 2 ** p.restarts
+                if self.started and rs.enabled and p.executable in RESPAWNABLE:
+                    if p.restarts < rs.max_restarts:
+                        delay = rs.backoff * 2 ** p.restarts
                         p.restart_at = time.monotonic() + delay
                         self.log(f"launch: restarting {p.name} in {delay:.1f} s "
-                                 f"(restart {p.restarts + 1} of at most {rs['max_restarts']})")
+                                 f"(restart {p.restarts + 1} of at most {rs.max_restarts})")
                     else:
                         self.log(f"launch: {p.name} not restarted: it died {p.restarts + 1} times "
-                                 f"(processes.respawn.max_restarts {rs['max_restarts']})")
+                                 f"(processes.respawn.max_restarts {rs.max_restarts})")
 
     def _respawn_due(self):
         """Start again the dead processes whose backoff has passed (same command line)."""
@@ -356,8 +356,7 @@ def launch(scenario_file, record=None, gain_kind=None, duration=None, out_dir=No
     out.mkdir(parents=True, exist_ok=True)
     eff = out / (Path(record).stem + ".scenario.yaml" if record else "scenario.effective.yaml")
     import yaml
-    cfg = {k: v for k, v in sc.cfg.items()}
-    eff.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    eff.write_text(yaml.safe_dump(dict(sc.raw), sort_keys=False))
     load_scenario(eff)                            # the file the nodes read is valid as written
     t0 = time.monotonic()
     from hybrid_team_control.control import follower_kernels, leader_kernels

@@ -68,8 +68,7 @@ class SimulatorHost:
         # controller process is gone, and its agents that have not answered are not waited for
         self.peak_alive = [0] * len(self.cmd_in.sub_agents)
         self.next_liveliness_check = 0.0
-        fl = sim.sc.cfg["failure"]
-        self.hold_steps, self.fallback_kind = int(fl["hold_steps"]), fl["fallback"]
+        self.hold_steps, self.fallback_kind = sim.sc.failure.hold_steps, sim.sc.failure.fallback
         self.safe_input = SafeInput()
         self.lost = {}                 # agent -> step its controller was found gone
         self.lost_events = {a.agent_id: 0 for a in sim.agents}
@@ -77,10 +76,10 @@ class SimulatorHost:
         self.input_status = {a.agent_id: STATUS_INTEGRATED for a in sim.agents}
         self.step_t0 = time.perf_counter()
         self.grace = 0.1               # s after the states: an agent of a degraded topic that has not answered is lost
-        links = sim.sc.cfg["links"]
-        self.drop_p = float(links["drop"])       # lossy links (issue 5, N25)
-        self.link_rng = {a.agent_id: np.random.default_rng([int(sim.sc.cfg["seed"]), a.team, a.index,
-                                                             int(links["seed_offset"])]) for a in sim.agents}
+        links = sim.sc.config.links
+        self.drop_p = links.drop                 # lossy links (issue 5, N25)
+        self.link_rng = {a.agent_id: np.random.default_rng([sim.sc.seed, a.team, a.index, links.seed_offset])
+                         for a in sim.agents}
         self.link_drops = {a.agent_id: 0 for a in sim.agents}
         self.cut = set()               # agents whose state or command is lost this step
         self.ext = {}                  # external agent -> {step: X}
@@ -297,8 +296,8 @@ def run_lockstep(node, sc, sim, host, wait_for_start: bool = False, summary_path
     """Wait until matched (and, with `wait_for_start`, for a 'start' line on stdin: the launcher's
     go), then step the run to its end; prints READY, progress and the SUMMARY line. Returns the exit
     code: 0 completed, 4 not started (unmatched, or another node set on the domain), 5 stopped early."""
-    ls = sc.cfg["lockstep"]
-    t_wait = time.monotonic() + float(ls["start_timeout"])
+    ls = sc.lockstep
+    t_wait = time.monotonic() + ls.start_timeout
     while not host.matched() and node.ok():
         if time.monotonic() > t_wait:
             print("plant_simulator: error: endpoints not matched within lockstep.start_timeout", file=sys.stderr)
@@ -368,7 +367,7 @@ def run_lockstep(node, sc, sim, host, wait_for_start: bool = False, summary_path
                "lost_controllers": {a: {"events": n, "steps": host.lost_steps[a]}
                                     for a, n in host.lost_events.items() if n},
                "lost_at_end": sorted(host.lost),
-               "failed": sim.failed, "topics": sc.cfg["processes"]["topics"],
+               "failed": sim.failed, "topics": sc.processes.topics,
                "completed": sim.k >= n, "mode": ls["mode"],
                "step_phase_us": {k: 1e6 * v / max(sim.k, 1) for k, v in host.phase_s.items()},
                "round_trip_us": {"median": float(np.median(host.rtt_us)) if host.rtt_us else None,

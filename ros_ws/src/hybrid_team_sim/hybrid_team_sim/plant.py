@@ -38,8 +38,8 @@ def coupled_with(agent, other) -> bool:
 class PlantSimulator:
     def __init__(self, scenario: Scenario, agent_ids=None):
         self.sc = scenario
-        cfg = scenario.cfg
-        true = bool(cfg["plant"]["model_mismatch"])
+        cfg = scenario.config
+        true = cfg.plant.model_mismatch
         self.models = {"leader": TractorTrailer(load_tractor_trailer(true_plant=true)),
                        "follower": Biped(load_biped(true_plant=true))}
         ids = scenario.agent_ids if agent_ids is None else list(agent_ids)
@@ -47,23 +47,23 @@ class PlantSimulator:
         plan = scenario.plan()
         self.X = {a.agent_id: scenario.initial_state(a, plan) for a in self.agents}
         self.U = {a.agent_id: np.zeros(TORQUE_SIZE[a.role]) for a in self.agents}
-        self.rng = {a.agent_id: np.random.default_rng([int(cfg["seed"]), a.team, a.index]) for a in self.agents}
+        self.rng = {a.agent_id: np.random.default_rng([cfg.seed, a.team, a.index]) for a in self.agents}
         self.dt = scenario.control_period
-        self.h = float(cfg["rates"]["integration_step"])
+        self.h = cfg.rates.integration_step
         self.substeps = int(round(self.dt / self.h))
         # a state entry beyond this (m, rad, m/s, rad/s) means the agent has diverged: it is frozen
         # at its last state inside the range and reported, instead of integrating towards overflow
-        self.bound = float(cfg["plant"]["divergence_bound"])
+        self.bound = cfg.plant.divergence_bound
         self.k = 0
         self.failed = {}                      # agent id -> reason (state frozen)
-        d = cfg["disturbance"]
-        self.sigma = math.sqrt(float(d["variance"]))
-        self.steps = [(float(s["start"]), float(s["end"]), float(s["value"])) for s in d["steps"]]
-        self.dist_ch = {r: CHANNELS[r][d["channels"]] for r in CHANNELS}
+        d = cfg.disturbance
+        self.sigma = math.sqrt(d.variance)
+        self.steps = [(s.start, s.end, s.value) for s in d.steps]
+        self.dist_ch = {r: CHANNELS[r][d.channels] for r in CHANNELS}
         self.dist_width = {r: len(range(*self.dist_ch[r].indices(STATE_SIZE[r]))) for r in CHANNELS}
-        c = cfg["coupling"]
-        self.gain = float(c["gain"])
-        self.coup_ch = {r: CHANNELS[r][c["channels"]] for r in CHANNELS}
+        c = cfg.coupling
+        self.gain = c.gain
+        self.coup_ch = {r: CHANNELS[r][c.channels] for r in CHANNELS}
         # coupling partners among all agents of the scenario (some may live in another simulator)
         self.partners = {a.agent_id: [o.agent_id for o in scenario.agents if coupled_with(a, o)] for a in self.agents}
         self.external = {}                    # states of partners simulated elsewhere (per-team split)

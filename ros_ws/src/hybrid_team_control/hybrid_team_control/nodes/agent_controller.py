@@ -55,7 +55,7 @@ def main(argv=None) -> int:
         extra = float(node.param("extra_compute_s"))
         if not 0.0 <= extra <= 10.0:
             raise ScenarioError(f"extra_compute_s {extra!r}: expected 0 to 10 s")
-        host = ControllerHost(node, sc, ids, kind, pending_timeout=float(sc.cfg["lockstep"]["timeout"]) / 2,
+        host = ControllerHost(node, sc, ids, kind, pending_timeout=sc.lockstep.timeout / 2,
                               diagnostics_readers=readers, extra_compute_s=extra,
                               run_id=check_run_id(node.param("run_id")))
     except (ScenarioError, ValueError, KeyError) as exc:

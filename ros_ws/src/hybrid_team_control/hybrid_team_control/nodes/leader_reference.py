@@ -26,7 +26,7 @@ def main(argv=None) -> int:
         return 2
     try:
         sc = node_scenario(node, args.scenario, check_gain_files=False)
-        ref = LeaderReference(sc.plan(), sc.control_period, int(sc.cfg["rates"]["reference_lookahead"]), sc.n_steps)
+        ref = LeaderReference(sc.plan(), sc.control_period, sc.rates.reference_lookahead, sc.n_steps)
         run_id = check_run_id(node.param("run_id"))     # stamped on every sample (N40)
     except (ScenarioError, ValueError) as exc:
         print(f"leader_reference: error: {exc}", file=sys.stderr)

@@ -78,20 +78,20 @@ class NodeSpec:
 
 def controller_groups(sc: Scenario) -> list:
     """The agent ids of each controller process: `processes.agents_per_process` consecutive agents."""
-    n, ids = int(sc.cfg["processes"]["agents_per_process"]), sc.agent_ids
+    n, ids = sc.processes.agents_per_process, sc.agent_ids
     return [ids[s:s + n] for s in range(0, len(ids), n)]
 
 
 def simulator_groups(sc: Scenario) -> list:
     """The teams of each simulator process with `processes.simulators: per_team`:
     `processes.teams_per_simulator` consecutive teams (1: one process per team)."""
-    n, teams = int(sc.cfg["processes"]["teams_per_simulator"]), sc.teams
+    n, teams = sc.processes.teams_per_simulator, sc.teams
     return [teams[s:s + n] for s in range(0, len(teams), n)]
 
 
 def simulator_count(sc: Scenario) -> int:
     """Plant-simulator processes of the node set: the /clock publishers a run has (N35)."""
-    return len(simulator_groups(sc)) if sc.cfg["processes"]["simulators"] == "per_team" else 1
+    return len(simulator_groups(sc)) if sc.processes.per_team_simulators else 1
 
 
 def state_readers(sc: Scenario, record: bool) -> str:
@@ -119,7 +119,7 @@ def node_set(sc: Scenario, scenario_file: str, record: str | None = None, gain_k
            "injected_readers": 1 if record else 0, **run}
     go = ("--wait-for-start",) if wait_for_start else ()
     out = []
-    if sc.cfg["processes"]["simulators"] == "per_team":
+    if sc.processes.per_team_simulators:
         for teams in simulator_groups(sc):
             ids = ",".join(a.agent_id for a in sc.agents if a.team in teams)
             name, ns = ((f"plant_simulator_team{teams[0]}", f"/team{teams[0]}") if len(teams) == 1 else
@@ -136,7 +136,7 @@ def node_set(sc: Scenario, scenario_file: str, record: str | None = None, gain_k
                         {"scenario": scenario_file, **run}))
     ctrl = {"scenario": scenario_file, "diagnostics_readers": 1 if record else 0, **run,
             **({"gain_kind": gain_kind} if gain_kind else {})}
-    n = int(sc.cfg["processes"]["agents_per_process"])
+    n = sc.processes.agents_per_process
     for g, group in enumerate(controller_groups(sc)):
         if n == 1:
             a = sc.agent(group[0])

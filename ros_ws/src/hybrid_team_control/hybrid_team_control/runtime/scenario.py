@@ -5,6 +5,7 @@ obstacles), disturbance, coupling, rates and gains. It drives both the ROS 2 lau
 from __future__ import annotations
 
 import copy
+import dataclasses
 import hashlib
 import math
 from dataclasses import dataclass, field
@@ -17,7 +18,12 @@ from ..control.gait_params import GaitParams
 from ..control.rejoin import RejoinPolicy
 from ..control.reference import FormationPlan
 from ..models.params import load_biped, load_tractor_trailer, parse_yaml
-from ..models.validation import positive_scalar, require_keys
+from ..models.roles import FOLLOWER, LEADER
+from ..models.validation import require_keys
+from .scenario_config import ScenarioConfig, ScenarioError, parse_sections
+
+__all__ = ["AgentSpec", "Scenario", "ScenarioConfig", "ScenarioError", "check_design_contract", "check_gains",
+           "coupled_count", "load_scenario", "node_scenario"]
 
 FORMAT_VERSION = 1
 TOP_KEYS = {"version": True, "name": False, "duration": True, "seed": False, "rates": False,
@@ -49,12 +55,9 @@ DEFAULTS = {
     "recording": {"chunk_size": 262144},
     "links": {"drop": 0.0, "seed_offset": 1},   # lossy plant<->controller links (issue 5; N25)
 }
-CHANNELS = {"leader": {"velocity": slice(4, 6), "all": slice(0, 6)},
-            "follower": {"velocity": slice(15, 27), "all": slice(0, 27)}}
-
-
-class ScenarioError(ValueError):
-    """A scenario file that cannot run; the message names the file and the key."""
+# the state rows that disturbance and coupling act on, per role and `channels` value
+CHANNELS = {LEADER: {"velocity": slice(4, 6), "all": slice(0, 6)},
+            FOLLOWER: {"velocity": slice(15, 27), "all": slice(0, 27)}}
 
 
 @dataclass(frozen=True)
@@ -76,23 +79,49 @@ class AgentSpec:
 
 @dataclass
 class Scenario:
+    """A validated scenario: `config` holds every section typed (runtime/scenario_config.py),
+    `gait_params` the followers' gait, `agents` the agents in team order; `raw` is the
+    defaults-merged mapping, kept to write the effective scenario file the nodes read and to build
+    a fresh formation plan per caller (`plan`: a plan caches its last evaluation)."""
     path: Path
     text: str
-    cfg: dict
+    raw: dict
+    config: ScenarioConfig
+    gait_params: GaitParams
     agents: list = field(default_factory=list)
 
     # ---------------------------------------------------------------- accessors
     @property
     def name(self) -> str:
-        return str(self.cfg["name"])
+        return self.config.name
 
     @property
     def duration(self) -> float:
-        return float(self.cfg["duration"])
+        return self.config.duration
+
+    @property
+    def seed(self) -> int:
+        return self.config.seed
+
+    @property
+    def rates(self):
+        return self.config.rates
+
+    @property
+    def lockstep(self):
+        return self.config.lockstep
+
+    @property
+    def failure(self):
+        return self.config.failure
+
+    @property
+    def processes(self):
+        return self.config.processes
 
     @property
     def control_period(self) -> float:
-        return 1.0 / float(self.cfg["rates"]["control"])
+        return self.config.rates.control_period
 
     @property
     def n_steps(self) -> int:
@@ -100,19 +129,16 @@ class Scenario:
 
     @property
     def gain_kind(self) -> str:
-        return str(self.cfg["gains"]["kind"])
+        return self.config.gains.kind
 
     @property
-    def gait_params(self) -> GaitParams:
-        """The followers' gait (N22, N29): GaitParams defaults overridden by the `gait:` section."""
-        return GaitParams(**self.cfg["gait"])
+    def gains_dir(self) -> Path:
+        return Path(self.config.gains.dir)
 
     @property
     def rejoin(self) -> RejoinPolicy:
         """How a controller joining the running formation catches up (failure.rejoin_*, N41)."""
-        fl = self.cfg["failure"]
-        return RejoinPolicy(speed=float(fl["rejoin_speed"]), yaw_rate=float(fl["rejoin_yaw_rate"]),
-                            min_time=float(fl["rejoin_min_time"]), after_gap=float(fl["rejoin_after_gap"]))
+        return self.config.failure.rejoin
 
     @property
     def digest(self) -> str:
@@ -129,19 +155,19 @@ class Scenario:
         return [a.agent_id for a in self.agents]
 
     def plan(self) -> FormationPlan:
-        return FormationPlan.from_config(copy.deepcopy(self.cfg["formation"]), load_tractor_trailer().d,
+        """A new formation plan (27)-(30) of the scenario."""
+        return FormationPlan.from_config(copy.deepcopy(self.raw["formation"]), load_tractor_trailer().d,
                                          where=f"{self.path}: formation")
 
     def initial_error(self, agent: AgentSpec) -> np.ndarray:
-        ie = self.cfg["initial_error"]
-        return np.asarray(ie["per_agent"].get(agent.agent_id, ie[agent.role]), float)
+        return np.asarray(self.config.initial_error.of(agent.agent_id, agent.role), float)
 
     def initial_state(self, agent: AgentSpec, plan: FormationPlan | None = None) -> np.ndarray:
         """The agent at its reference at t = 0 plus the configured initial error; bipeds standing
         in the posture q* with V_h = 0."""
         plan = plan or self.plan()
         err = self.initial_error(agent)
-        if agent.role == "leader":
+        if agent.role == LEADER:
             r = plan.leader_input(agent.team, 0.0)
             return np.r_[r[:4] + err[:4], r[4:6] + err[4:6]]
         r = plan.follower_input(agent.team, agent.index, 0.0)
@@ -153,9 +179,9 @@ class Scenario:
         return sorted({a.team for a in self.agents})
 
     @property
-    def respawn(self) -> dict:
-        """processes.respawn: {enabled, max_restarts, backoff} (N39)."""
-        return dict(self.cfg["processes"]["respawn"])
+    def respawn(self):
+        """processes.respawn (N39)."""
+        return self.config.processes.respawn
 
     def command_qos(self, writer: bool):
         """The commands' QoS (NOTES N39): reliable, automatic liveliness with lockstep.liveliness_lease
@@ -163,14 +189,14 @@ class Scenario:
         reports a lost writer only to a reader with a finite lease); the writer keeps
         STREAM_DEPTH samples (N38), the reader 10."""
         from ..transport import qos
-        lease = float(self.cfg["lockstep"]["liveliness_lease"])
+        lease = self.config.lockstep.liveliness_lease
         return qos.QosProfile(depth=qos.STREAM_DEPTH if writer else 10, liveliness_lease=lease)
 
     @property
     def per_team_topics(self) -> bool:
         """processes.topics: per_team — states, commands, diagnostics and injected terms batched
         in one array message per team and step (N27)."""
-        return self.cfg["processes"]["topics"] == "per_team"
+        return self.config.processes.per_team_topics
 
     def topics(self) -> list:
         """(topic, type) of every topic of the run (what the recorder records)."""
@@ -185,7 +211,7 @@ class Scenario:
 
     def with_overrides(self, **over) -> "Scenario":
         """A copy with top-level values replaced (e.g. duration, gains kind), re-validated."""
-        cfg = copy.deepcopy(self.cfg)
+        cfg = copy.deepcopy(self.raw)
         for key, value in over.items():
             if value is None:
                 continue
@@ -203,30 +229,29 @@ def _public(cfg: dict) -> dict:
     return {k: v for k, v in cfg.items() if not k.startswith("_")}
 
 
+def _merge_section(value, default: dict, where: str) -> dict:
+    """`value` (a mapping or null) over `default`, unknown keys refused; nested sections with keys
+    of their own merged the same way (processes.respawn; initial_error.per_agent is free-form)."""
+    if value is None:
+        value = {}
+    if not isinstance(value, dict):
+        raise ScenarioError(f"{where}: expected a mapping, got {type(value).__name__}")
+    require_keys({**default, **value}, list(default), where)      # unknown sub-keys
+    out = {**copy.deepcopy(default), **value}
+    for key, sub in default.items():
+        if isinstance(sub, dict) and sub:
+            out[key] = _merge_section(out[key], sub, f"{where}.{key}")
+    return out
+
+
 def _merge_defaults(cfg: dict, where: str) -> dict:
     out = copy.deepcopy(cfg)
     for key, dflt in DEFAULTS.items():
         if isinstance(dflt, dict):
-            sub = out.get(key, {})
-            if sub is None:
-                sub = {}
-            if not isinstance(sub, dict):
-                raise ScenarioError(f"{where}: {key}: expected a mapping, got {type(sub).__name__}")
-            require_keys({**dflt, **sub}, list(dflt), f"{where}: {key}")  # unknown sub-keys
-            out[key] = {**copy.deepcopy(dflt), **sub}
+            out[key] = _merge_section(out.get(key, {}), dflt, f"{where}: {key}")
         else:
             out.setdefault(key, dflt)
     return out
-
-
-def _vector(where: str, value, size: int) -> list:
-    try:
-        a = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ScenarioError(f"{where}: expected {size} numbers, got {value!r}") from None
-    if a.shape != (size,) or not np.all(np.isfinite(a)):
-        raise ScenarioError(f"{where}: expected {size} finite numbers, got {value!r}")
-    return a.tolist()
 
 
 # |x| above this in a scenario (metres, seconds, gains, variances) is a typo, not a plan: refused
@@ -246,12 +271,6 @@ def _check_numbers(node, where: str, key: str = "") -> None:
     elif isinstance(node, (int, float)) and not isinstance(node, bool) and key not in _UNBOUNDED_KEYS:
         if not math.isfinite(node) or abs(node) > NUMBER_LIMIT:
             raise ScenarioError(f"{where}: {node!r} is out of range (finite, |x| <= {NUMBER_LIMIT:g})")
-
-
-def _number(where: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ScenarioError(f"{where}: expected a finite number, got {value!r}")
-    return float(value)
 
 
 def _resolve_roots(base: Path) -> list:
@@ -280,7 +299,21 @@ def _resolve(base: Path, p, key: str = "gains.dir") -> Path:
     raise ScenarioError(f"{base}: {key}: {p} not found; searched " + ", ".join(str(r / p) for r in roots))
 
 
-def _build(path: Path, text: str, cfg: dict) -> Scenario:
+def _agents(plan: FormationPlan, gains_dir: Path) -> list:
+    """The agents of the formation, team by team, leader first, with their artifact paths."""
+    agents = []
+    for i in range(1, plan.n_teams + 1):
+        for j in range(0, plan.n_followers(i) + 1):
+            role = LEADER if j == 0 else FOLLOWER
+            aid = f"team{i}/leader" if j == 0 else f"team{i}/follower{j}"
+            agents.append(AgentSpec(aid, i, j, role, {k: str(gains_dir / f"{role}_{k}.npz") for k in ("hinf", "h2")}))
+    return agents
+
+
+def _validated(path: Path, cfg: dict):
+    """The defaults-merged mapping, its typed sections, the gait and the agents; every problem a
+    ScenarioError naming the file and key (a value of the wrong kind that no check names is refused
+    as malformed, never a traceback)."""
     w = str(path)
     try:
         require_keys(cfg, [k for k in TOP_KEYS if k in cfg or TOP_KEYS[k]], w)
@@ -291,128 +324,28 @@ def _build(path: Path, text: str, cfg: dict) -> Scenario:
     try:
         cfg = _merge_defaults(cfg, w)
         _check_numbers(cfg, w)
-        positive_scalar(f"{w}: duration", cfg["duration"])
-        rates = cfg["rates"]
-        rate = positive_scalar(f"{w}: rates.control", rates["control"])
-        h = positive_scalar(f"{w}: rates.integration_step", rates["integration_step"])
-        if h > 1.0 / rate + 1e-12:
-            raise ScenarioError(f"{w}: rates.integration_step: {h} s is longer than the control period {1 / rate} s")
-        sub = (1.0 / rate) / h
-        if abs(sub - round(sub)) > 1e-6:
-            raise ScenarioError(f"{w}: rates.integration_step: must divide the control period {1 / rate} s")
-        la = rates["reference_lookahead"]
-        if isinstance(la, bool) or not isinstance(la, int) or not 1 <= la <= 200:
-            raise ScenarioError(f"{w}: rates.reference_lookahead: expected an integer in 1..200, got {la!r}")
-        ls = cfg["lockstep"]
-        if ls["mode"] not in ("lockstep", "realtime"):
-            raise ScenarioError(f"{w}: lockstep.mode: expected 'lockstep' or 'realtime', got {ls['mode']!r}")
-        positive_scalar(f"{w}: lockstep.timeout", ls["timeout"])
-        positive_scalar(f"{w}: lockstep.start_timeout", ls["start_timeout"])
-        lease = positive_scalar(f"{w}: lockstep.liveliness_lease", ls["liveliness_lease"])
-        if not 0.01 <= lease <= 60.0:
-            raise ScenarioError(f"{w}: lockstep.liveliness_lease: expected 0.01 to 60 s, got {lease!r}")
-        fl = cfg["failure"]
-        hs = fl["hold_steps"]
-        if isinstance(hs, bool) or not isinstance(hs, int) or not 0 <= hs <= 100000:
-            raise ScenarioError(f"{w}: failure.hold_steps: expected an integer in 0..100000, got {hs!r}")
-        if fl["fallback"] not in ("safe_input", "hold"):
-            raise ScenarioError(f"{w}: failure.fallback: expected 'safe_input' or 'hold', got {fl['fallback']!r}")
-        for key, lo, hi, unit in (("rejoin_speed", 1e-3, 10.0, "m/s"), ("rejoin_yaw_rate", 1e-3, 10.0, "rad/s"),
-                                  ("rejoin_min_time", 0.01, 600.0, "s"), ("rejoin_after_gap", 2.0 / rate, 600.0, "s")):
-            v = positive_scalar(f"{w}: failure.{key}", fl[key])
-            if not lo <= v <= hi:
-                raise ScenarioError(f"{w}: failure.{key}: expected {lo:g} to {hi:g} {unit}, got {fl[key]!r}")
-        if isinstance(cfg["seed"], bool) or not isinstance(cfg["seed"], int) or cfg["seed"] < 0:
-            raise ScenarioError(f"{w}: seed: expected an integer >= 0, got {cfg['seed']!r}")
-        if not isinstance(cfg["plant"]["model_mismatch"], bool):
-            raise ScenarioError(f"{w}: plant.model_mismatch: expected true or false")
-        positive_scalar(f"{w}: plant.divergence_bound", cfg["plant"]["divergence_bound"])
-        dist = cfg["disturbance"]
-        positive_scalar(f"{w}: disturbance.variance", dist["variance"], allow_zero=True)
-        for sect in ("disturbance", "coupling"):
-            if cfg[sect]["channels"] not in ("velocity", "all"):
-                raise ScenarioError(f"{w}: {sect}.channels: expected 'velocity' or 'all', got {cfg[sect]['channels']!r}")
-        if not isinstance(dist["steps"], list):
-            raise ScenarioError(f"{w}: disturbance.steps: expected a list")
-        for k, st in enumerate(dist["steps"]):
-            sw = f"{w}: disturbance.steps[{k}]"
-            require_keys(st, ["start", "end", "value"], sw)
-            a, b = _number(f"{sw}.start", st["start"]), _number(f"{sw}.end", st["end"])
-            if not b > a >= 0:
-                raise ScenarioError(f"{sw}: expected 0 <= start < end, got {a}, {b}")
-            _number(f"{sw}.value", st["value"])
-        positive_scalar(f"{w}: coupling.gain", cfg["coupling"]["gain"], allow_zero=True)
-        ie = cfg["initial_error"]
-        ie["leader"] = _vector(f"{w}: initial_error.leader", ie["leader"], 6)
-        ie["follower"] = _vector(f"{w}: initial_error.follower", ie["follower"], 3)
-        if not isinstance(ie["per_agent"], dict):
-            raise ScenarioError(f"{w}: initial_error.per_agent: expected a mapping agent id -> vector")
-        drop = positive_scalar(f"{w}: links.drop", cfg["links"]["drop"], allow_zero=True)
-        if drop >= 1.0:
-            raise ScenarioError(f"{w}: links.drop: expected a probability in [0, 1), got {drop}")
-        pr = cfg["processes"]
-        app = pr["agents_per_process"]
-        if isinstance(app, bool) or not isinstance(app, int) or app < 1:
-            raise ScenarioError(f"{w}: processes.agents_per_process: expected an integer >= 1, got {app!r}")
-        if pr["simulators"] not in ("single", "per_team"):
-            raise ScenarioError(f"{w}: processes.simulators: expected 'single' or 'per_team', got {pr['simulators']!r}")
-        tps = pr["teams_per_simulator"]
-        if isinstance(tps, bool) or not isinstance(tps, int) or tps < 1:
-            raise ScenarioError(f"{w}: processes.teams_per_simulator: expected an integer >= 1, got {tps!r}")
-        if pr["topics"] not in ("per_agent", "per_team"):
-            raise ScenarioError(f"{w}: processes.topics: expected 'per_agent' or 'per_team', got {pr['topics']!r}")
-        rs = pr["respawn"]
-        if not isinstance(rs, dict):
-            raise ScenarioError(f"{w}: processes.respawn: expected a mapping, got {type(rs).__name__}")
-        rs_default = DEFAULTS["processes"]["respawn"]
-        require_keys({**rs_default, **rs}, list(rs_default), f"{w}: processes.respawn")
-        rs = pr["respawn"] = {**rs_default, **rs}
-        if not isinstance(rs["enabled"], bool):
-            raise ScenarioError(f"{w}: processes.respawn.enabled: expected true or false, got {rs['enabled']!r}")
-        mr = rs["max_restarts"]
-        if isinstance(mr, bool) or not isinstance(mr, int) or not 0 <= mr <= 1000:
-            raise ScenarioError(f"{w}: processes.respawn.max_restarts: expected an integer in 0..1000, got {mr!r}")
-        bo = positive_scalar(f"{w}: processes.respawn.backoff", rs["backoff"], allow_zero=True)
-        if bo > 600:
-            raise ScenarioError(f"{w}: processes.respawn.backoff: expected 0 to 600 s, got {bo!r}")
-        g = cfg["gains"]
-        require_keys({k: v for k, v in g.items() if k != "coupling_excess"} if isinstance(g, dict) else g,
-                     ["dir", "kind"], f"{w}: gains")
-        if g["kind"] not in ("hinf", "h2"):
-            raise ScenarioError(f"{w}: gains.kind: expected 'hinf' or 'h2', got {g['kind']!r}")
-        g["coupling_excess"] = float(_number(f"{w}: gains.coupling_excess", g.get("coupling_excess", 1.0)))
-        if not g["coupling_excess"] >= 1.0:
-            raise ScenarioError(f"{w}: gains.coupling_excess: expected a factor >= 1 (how far the run's coupling "
-                                f"may exceed the design's bound), got {g['coupling_excess']!r}")
-        cfg["gait"] = GaitParams.from_mapping(cfg.get("gait"), where=f"{w}: gait").as_dict()
-        # the formation: validated by building it
+        gait = GaitParams.from_mapping(cfg.get("gait"), where=f"{w}: gait")
+        cfg["gait"] = gait.as_dict()
         plan = FormationPlan.from_config(copy.deepcopy(cfg["formation"]), load_tractor_trailer().d,
-                                         where=f"{w}: formation")
+                                         where=f"{w}: formation")       # the formation: validated by building it
+        agents = _agents(plan, Path("."))
+        config = parse_sections(cfg, w, {a.agent_id: a.role for a in agents})
     except ScenarioError:
         raise
     except ValueError as exc:
         raise ScenarioError(str(exc)) from None
     except (TypeError, OverflowError, KeyError, IndexError, AttributeError) as exc:
-        # a value of the wrong kind that no check above names (a list where a number belongs):
-        # refused as malformed, never a traceback
         raise ScenarioError(f"{w}: malformed value ({type(exc).__name__}: {exc})") from None
-    cfg["gains"]["dir"] = str(_resolve(path, cfg["gains"]["dir"]))
-    gdir = Path(cfg["gains"]["dir"])
-    agents = []
-    for i in range(1, plan.n_teams + 1):
-        for j in range(0, plan.n_followers(i) + 1):
-            role = "leader" if j == 0 else "follower"
-            aid = f"team{i}/leader" if j == 0 else f"team{i}/follower{j}"
-            agents.append(AgentSpec(aid, i, j, role, {k: str(gdir / f"{role}_{k}.npz") for k in ("hinf", "h2")}))
-    ids = {a.agent_id for a in agents}
-    for aid, vec in cfg["initial_error"]["per_agent"].items():
-        if aid not in ids:
-            raise ScenarioError(f"{w}: initial_error.per_agent.{aid}: no such agent")
-        role = "leader" if aid.endswith("/leader") else "follower"
-        cfg["initial_error"]["per_agent"][aid] = _vector(f"{w}: initial_error.per_agent.{aid}", vec,
-                                                         6 if role == "leader" else 3)
-    sc = Scenario(path, text, cfg, agents)
-    return sc
+    return cfg, config, gait, plan
+
+
+def _build(path: Path, text: str, cfg: dict) -> Scenario:
+    cfg, config, gait, plan = _validated(path, cfg)
+    gdir = _resolve(path, config.gains.dir)
+    cfg["gains"]["dir"] = str(gdir)
+    cfg["gains"]["coupling_excess"] = config.gains.coupling_excess
+    config = dataclasses.replace(config, gains=dataclasses.replace(config.gains, dir=str(gdir)))
+    return Scenario(path, text, cfg, config, gait, _agents(plan, gdir))
 
 
 def check_gains(sc: Scenario, certify: bool = True) -> None:
@@ -422,7 +355,7 @@ def check_gains(sc: Scenario, certify: bool = True) -> None:
     from ..artifact import DesignContract, load_artifact
     from ..models.biped import Biped
     from ..models.tractor_trailer import TractorTrailer
-    hashes = {"leader": TractorTrailer(load_tractor_trailer()).model_hash, "follower": Biped(load_biped()).model_hash}
+    hashes = {LEADER: TractorTrailer(load_tractor_trailer()).model_hash, FOLLOWER: Biped(load_biped()).model_hash}
     seen = {}
     for a in sc.agents:
         p = a.gains[sc.gain_kind]
@@ -440,7 +373,7 @@ def check_gains(sc: Scenario, certify: bool = True) -> None:
                                 "(stale gains: re-run `hybrid-team design`)")
         check_design_contract(sc, a.role, contract, p)
         k_x = sc.gait_params.position_gain
-        if certify and a.role == "follower" and k_x != GaitParams().position_gain:
+        if certify and a.role == FOLLOWER and k_x != GaitParams().position_gain:
             # the default is checked by `hybrid-team verify-gains`; another gain here (N29)
             from ..design.pipeline import verify_artifact
             try:
@@ -458,9 +391,9 @@ def check_gains(sc: Scenario, certify: bool = True) -> None:
 def coupled_count(sc: Scenario, role: str) -> int:
     """Agents that couple into one agent of `role` in this scenario (Assumption III.A.3): the other
     leaders, or the other followers of the largest team."""
-    if role == "leader":
+    if role == LEADER:
         return len(sc.teams) - 1
-    sizes = [sum(1 for a in sc.agents if a.team == i and a.role == "follower") for i in sc.teams]
+    sizes = [sum(1 for a in sc.agents if a.team == i and a.role == FOLLOWER) for i in sc.teams]
     return max(sizes) - 1 if sizes else 0
 
 
@@ -469,7 +402,7 @@ def check_design_contract(sc: Scenario, role: str, contract, path) -> None:
     design bounds sqrt(n_other) * gain (lpv.coupling_bound), so the run's coupling relative to it is
     sqrt(n_run / n_design) * gain_run / gain_design; above 1 it is refused unless the scenario allows
     that excess explicitly (gains.coupling_excess, a factor >= 1)."""
-    gain = float(sc.cfg["coupling"]["gain"])
+    gain = sc.config.coupling.gain
     n_run = coupled_count(sc, role)
     if gain == 0.0 or n_run == 0:
         return
@@ -477,7 +410,7 @@ def check_design_contract(sc: Scenario, role: str, contract, path) -> None:
         excess = math.inf
     else:
         excess = math.sqrt(n_run / contract.coupled_agents) * gain / contract.coupling_gain
-    allowed = float(sc.cfg["gains"].get("coupling_excess", 1.0))
+    allowed = sc.config.gains.coupling_excess
     if excess > allowed * (1 + 1e-12):
         raise ScenarioError(
             f"{sc.path}: the {role} gains {path} were designed for coupling gain {contract.coupling_gain:g} from "

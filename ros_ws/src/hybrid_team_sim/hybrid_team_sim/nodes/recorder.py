@@ -88,7 +88,7 @@ def select_topics(agents=None, topics=None, teams=None, scenario=None, clock: bo
     nothing beyond /clock and /formation/reference would be recorded."""
     from ..recording.recorder import run_topics
     if not agents and not teams and not topics and scenario is not None:
-        if scenario_topic_mode(scenario) == "per_team":
+        if scenario.per_team_topics:
             teams = sorted({a.team for a in scenario.agents})
         else:
             agents = list(scenario.agent_ids)
@@ -104,12 +104,6 @@ def select_topics(agents=None, topics=None, teams=None, scenario=None, clock: bo
             specs.append(t)
             seen.add(t[0])
     return specs
-
-
-def scenario_topic_mode(scenario) -> str:
-    """processes.topics of a loaded scenario: "per_agent" (default) or "per_team"."""
-    cfg = getattr(scenario, "cfg", None) or {}
-    return (cfg.get("processes") or {}).get("topics", "per_agent") or "per_agent"
 
 
 def run_recorder(output, topics=None, agents=None, scenario=None, scenario_yaml=None,
@@ -145,7 +139,7 @@ def run_recorder(output, topics=None, agents=None, scenario=None, scenario_yaml=
             log(f"[recorder] warning: {exc}")            # topics given: record anyway
             sc = None
         if sc is not None and chunk_size is None:
-            chunk_size = (sc.cfg.get("recording") or {}).get("chunk_size")
+            chunk_size = sc.config.recording.chunk_size
     specs = select_topics(agents, topics, teams, None if explicit else sc, clock=clock,
                           reference=reference)
     if scenario is not None and scenario_yaml is None:
