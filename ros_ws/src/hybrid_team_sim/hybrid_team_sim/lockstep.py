@@ -200,23 +200,53 @@ class SimulatorHost:
         self.k = sim.k
         self.grace = min(0.1, timeout)
         self.cmd = {}
-        self.cut = set()
-        if self.drop_p:
-            for a in sim.agents:
-                if self.link_rng[a.agent_id].random() < self.drop_p:
-                    self.cut.add(a.agent_id)
-                    self.link_drops[a.agent_id] += 1
+        self.cut = self._link_cuts()
         t0 = time.perf_counter()
         self.publish_states()
         t1 = self.step_t0 = time.perf_counter()
-        agents = [a.agent_id for a in sim.agents]
         need_ext = sim.needs_external()
         exo, queue = None, []
         if not need_ext:   # the exogenous terms need only the states at t_k: published while the controllers work
             exo, queue = self.injected()
         t_inj = time.perf_counter() - t1
         deadline = time.monotonic() + timeout if wall_deadline is None else wall_deadline
-        cmd, cut, lost = self.cmd, self.cut, self.lost
+        self._wait_commands(deadline, need_ext, queue)
+        self._apply_commands()
+        self._apply_external(need_ext)
+        t2 = time.perf_counter()
+        if exo is None:                # per-team split: with the other teams' leader states of step k
+            exo, queue = self.injected()
+            self._publish_injected(queue)
+        t3 = time.perf_counter()
+        sim.advance(exo)
+        ph = self.phase_s
+        ph["publish_states"] += t1 - t0
+        ph["publish_injected"] += t_inj + t3 - t2
+        ph["wait_commands"] += t2 - t1 - t_inj
+        ph["integrate"] += time.perf_counter() - t3
+
+    def _link_cuts(self) -> set:
+        """The agents whose state or command is lost on the link this step (links.drop, N25)."""
+        cut = set()
+        if self.drop_p:
+            for a in self.sim.agents:
+                if self.link_rng[a.agent_id].random() < self.drop_p:
+                    cut.add(a.agent_id)
+                    self.link_drops[a.agent_id] += 1
+        return cut
+
+    def _publish_injected(self, queue: list) -> None:
+        for aid, msg in queue:
+            self.inj_out.put(aid, msg)
+        self.inj_out.flush()
+
+    def _wait_commands(self, deadline: float, need_ext: list, queue: list) -> None:
+        """Spin until every agent has answered (or is cut or lost) and every needed partner state of
+        this step is in, or until `deadline`; the ground-truth `queue` goes out a few at a time
+        meanwhile, the rest after the wait (N27)."""
+        sim, cmd, cut, lost = self.sim, self.cmd, self.cut, self.lost
+        agents = [a.agent_id for a in sim.agents]
+
         def complete():
             return (all(a in cmd or a in cut or a in lost for a in agents)
                     and all(sim.k in self.ext.get(e, {}) for e in need_ext))
@@ -235,9 +265,12 @@ class SimulatorHost:
                 self.node.spin_once(min(0.05, max(0.0, deadline - time.monotonic())))
         if not complete():              # timed out, or the real-time deadline: a lapsed writer's agents
             self.check_liveliness(final=True)           # are lost, not missed
-        for aid, msg in queue:
-            self.inj_out.put(aid, msg)
-        self.inj_out.flush()
+        self._publish_injected(queue)
+
+    def _apply_commands(self) -> None:
+        """Each agent's input for the step: its command, or under the failure policy (N39) the held
+        last one or the safe input; a miss (timeout) is counted."""
+        sim = self.sim
         for a in sim.agents:
             aid = a.agent_id
             if aid in self.cmd:
@@ -255,26 +288,16 @@ class SimulatorHost:
                 self.input_status[aid] = STATUS_HELD
             else:
                 self.input_status[aid] = STATUS_HELD   # lost on the link: held
+
+    def _apply_external(self, need_ext: list) -> None:
+        """Partner states simulated elsewhere (per-team split): this step's, else the latest heard."""
         for e in need_ext:
             by_step = self.ext.get(e, {})
-            if sim.k in by_step:
-                sim.external[e] = by_step[sim.k]
+            if self.sim.k in by_step:
+                self.sim.external[e] = by_step[self.sim.k]
             elif by_step:                              # not heard this step: its latest state
-                sim.external[e] = by_step[max(by_step)]
+                self.sim.external[e] = by_step[max(by_step)]
                 self.ext_misses += 1
-        t2 = time.perf_counter()
-        if exo is None:                # per-team split: with the other teams' leader states of step k
-            exo, queue = self.injected()
-            for aid, msg in queue:
-                self.inj_out.put(aid, msg)
-            self.inj_out.flush()
-        t3 = time.perf_counter()
-        sim.advance(exo)
-        ph = self.phase_s
-        ph["publish_states"] += t1 - t0
-        ph["publish_injected"] += t_inj + t3 - t2
-        ph["wait_commands"] += t2 - t1 - t_inj
-        ph["integrate"] += time.perf_counter() - t3
 
     def injected(self) -> tuple:
         """The step's exogenous terms (drawn once) and their ground-truth messages to publish."""
@@ -292,12 +315,9 @@ def _wait_start_line(timeout: float) -> bool:
     return bool(r) and sys.stdin.readline().strip() == "start"
 
 
-def run_lockstep(node, sc, sim, host, wait_for_start: bool = False, summary_path=None) -> int:
-    """Wait until matched (and, with `wait_for_start`, for a 'start' line on stdin: the launcher's
-    go), then step the run to its end; prints READY, progress and the SUMMARY line. Returns the exit
-    code: 0 completed, 4 not started (unmatched, or another node set on the domain), 5 stopped early."""
-    ls = sc.lockstep
-    t_wait = time.monotonic() + ls.start_timeout
+def _wait_until_matched(node, host, t_wait: float) -> int | None:
+    """Wait for every endpoint, then half a second of discovery; an exit code if the run cannot
+    start (4: unmatched or another node set on the domain, 130: stopped), else None."""
     while not host.matched() and node.ok():
         if time.monotonic() > t_wait:
             print("plant_simulator: error: endpoints not matched within lockstep.start_timeout", file=sys.stderr)
@@ -313,38 +333,75 @@ def run_lockstep(node, sc, sim, host, wait_for_start: bool = False, summary_path
               f"{host.clock_probe.matched_count()} publishers, this set has {host.clock_writers_expected} "
               f"simulator(s); run one node set per domain (ROS_DOMAIN_ID)", file=sys.stderr)
         return 4
+    return None
+
+
+def _step_to_end(node, sc, sim, host) -> None:
+    """Step the run to its end (or until SIGINT/SIGTERM), printing progress ten times; in
+    `realtime` mode each step keeps its wall-clock deadline."""
+    n = sc.n_steps
+    wall0 = time.perf_counter()
+    report_every = max(1, n // 10)
+    timeout = sc.lockstep.timeout
+    realtime = sc.lockstep.mode == "realtime"
+    mono0 = time.monotonic()
+    next_probe = mono0 + 0.5
+    while sim.k < n and node.ok():             # SIGINT / SIGTERM end the run early
+        if time.monotonic() >= next_probe:
+            next_probe += 0.5
+            if host.check_foreign_sets() and not host.warned_foreign:
+                host.warned_foreign = True
+                node.get_logger().error("another node set's /clock publisher appeared on this ROS domain "
+                                        "during the run: its messages may mix with this run's")
+        if realtime:
+            host.run_step(timeout, wall_deadline=mono0 + (sim.k + 1) * sc.control_period)
+            lag = time.monotonic() - (mono0 + sim.k * sc.control_period)
+            if lag < 0:
+                time.sleep(-lag)
+        else:
+            host.run_step(timeout)
+        if sim.k % report_every == 0:
+            el = time.perf_counter() - wall0
+            print(f"plant_simulator: t = {sim.t:7.2f} / {sc.duration:g} s  ({100 * sim.k / n:3.0f} %, "
+                  f"real-time factor {sim.t / max(el, 1e-9):.2f}, misses {sum(host.misses.values())})", flush=True)
+
+
+def run_summary(sc, sim, host, wall: float) -> dict:
+    """The SUMMARY line's content: steps, timing, misses, drops, foreign messages, lost controllers."""
+    rtt = host.rtt_us
+    return {"steps": sim.k, "t_end": sim.t, "wall_s": wall, "real_time_factor": sim.t / max(wall, 1e-9),
+            "misses": host.misses, "dropped_commands": host.dropped, "link_drops": host.link_drops,
+            "external_state_misses": host.ext_misses, "foreign_commands": host.foreign_commands,
+            "foreign_clock_publishers": host.foreign_clock_writers,
+            "run_id": host.run.id, "foreign_run_messages": host.run.foreign,
+            "foreign_run_ids": sorted(host.run.foreign_runs),
+            "lost_controllers": {a: {"events": n, "steps": host.lost_steps[a]}
+                                 for a, n in host.lost_events.items() if n},
+            "lost_at_end": sorted(host.lost),
+            "failed": sim.failed, "topics": sc.processes.topics,
+            "completed": sim.k >= sc.n_steps, "mode": sc.lockstep.mode,
+            "step_phase_us": {k: 1e6 * v / max(sim.k, 1) for k, v in host.phase_s.items()},
+            "round_trip_us": {"median": float(np.median(rtt)) if rtt else None,
+                              "p99": float(np.percentile(rtt, 99)) if rtt else None, "n": len(rtt)}}
+
+
+def run_lockstep(node, sc, sim, host, wait_for_start: bool = False, summary_path=None) -> int:
+    """Wait until matched (and, with `wait_for_start`, for a 'start' line on stdin: the launcher's
+    go), then step the run to its end; prints READY, progress and the SUMMARY line. Returns the exit
+    code: 0 completed, 4 not started (unmatched, or another node set on the domain), 5 stopped early."""
+    t_wait = time.monotonic() + sc.lockstep.start_timeout
+    rc = _wait_until_matched(node, host, t_wait)
+    if rc is not None:
+        return rc
     print(f"READY plant_simulator {len(sim.agents)} agents", flush=True)
     if wait_for_start:
         while not _wait_start_line(0.1):
             node.spin_once(0.0)
             if not node.ok() or time.monotonic() > t_wait:
                 return 4
-    n = sc.n_steps
     wall0 = time.perf_counter()
-    report_every = max(1, n // 10)
-    timeout = float(ls["timeout"])
-    realtime = ls["mode"] == "realtime"
-    mono0 = time.monotonic()
-    next_probe = mono0 + 0.5
     try:
-        while sim.k < n and node.ok():             # SIGINT / SIGTERM end the run early
-            if time.monotonic() >= next_probe:
-                next_probe += 0.5
-                if host.check_foreign_sets() and not host.warned_foreign:
-                    host.warned_foreign = True
-                    node.get_logger().error("another node set's /clock publisher appeared on this ROS domain "
-                                            "during the run: its messages may mix with this run's")
-            if realtime:
-                host.run_step(timeout, wall_deadline=mono0 + (sim.k + 1) * sc.control_period)
-                lag = time.monotonic() - (mono0 + sim.k * sc.control_period)
-                if lag < 0:
-                    time.sleep(-lag)
-            else:
-                host.run_step(timeout)
-            if sim.k % report_every == 0:
-                el = time.perf_counter() - wall0
-                print(f"plant_simulator: t = {sim.t:7.2f} / {sc.duration:g} s  ({100 * sim.k / n:3.0f} %, "
-                      f"real-time factor {sim.t / max(el, 1e-9):.2f}, misses {sum(host.misses.values())})", flush=True)
+        _step_to_end(node, sc, sim, host)
     except KeyboardInterrupt:                  # rclpy's SIGINT outside spin_once: the run
         pass                                   # ends here and is still summarized
     except Exception:                          # noqa: BLE001 - e.g. rclpy's "context is invalid" from a
@@ -357,22 +414,7 @@ def run_lockstep(node, sc, sim, host, wait_for_start: bool = False, summary_path
     except Exception:                          # noqa: BLE001 - as above: a stop racing the publish
         if node.ok():
             raise
-    wall = time.perf_counter() - wall0
-    summary = {"steps": sim.k, "t_end": sim.t, "wall_s": wall, "real_time_factor": sim.t / max(wall, 1e-9),
-               "misses": host.misses, "dropped_commands": host.dropped, "link_drops": host.link_drops,
-               "external_state_misses": host.ext_misses, "foreign_commands": host.foreign_commands,
-               "foreign_clock_publishers": host.foreign_clock_writers,
-               "run_id": host.run.id, "foreign_run_messages": host.run.foreign,
-               "foreign_run_ids": sorted(host.run.foreign_runs),
-               "lost_controllers": {a: {"events": n, "steps": host.lost_steps[a]}
-                                    for a, n in host.lost_events.items() if n},
-               "lost_at_end": sorted(host.lost),
-               "failed": sim.failed, "topics": sc.processes.topics,
-               "completed": sim.k >= n, "mode": ls["mode"],
-               "step_phase_us": {k: 1e6 * v / max(sim.k, 1) for k, v in host.phase_s.items()},
-               "round_trip_us": {"median": float(np.median(host.rtt_us)) if host.rtt_us else None,
-                                 "p99": float(np.percentile(host.rtt_us, 99)) if host.rtt_us else None,
-                                 "n": len(host.rtt_us)}}
+    summary = run_summary(sc, sim, host, time.perf_counter() - wall0)
     if summary_path:
         with open(summary_path, "w") as fh:
             json.dump(summary, fh, indent=1)
