@@ -141,14 +141,10 @@ def _plain(v):
     return v.item() if hasattr(v, "item") else v
 
 
-def test_replay_publishes_recorded_messages_at_recorded_timing(tmp_path, dds_env):
-    bag = tmp_path / "recorded.mcap"
-    _write_recording(bag)
-    recorded = [m for m in iter_messages(bag) if m[0] != "/clock"]
-    delay = _scheduling_delay()
-    domain_id = int(dds_env["ROS_DOMAIN_ID"])
-    sub = RawSubscriber(domain_id)
-    rec_out = tmp_path / "rerecorded.mcap"
+def _replay_with_recorder(bag, rec_out, dds_env, delay):
+    """Replay `bag` (with --clock) to the test's raw subscriber and a `recorder` process writing
+    rec_out; SIGTERM the recorder afterwards.  Returns (replay result, recorder, its output, the
+    scheduling delay measured before and after the replay)."""
     recorder = subprocess.Popen(
         [sys.executable, "-m", "hybrid_team_sim.nodes.recorder", "--output", str(rec_out),
          "--agents", "team1/leader"], env=dds_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
@@ -169,21 +165,12 @@ def test_replay_publishes_recorded_messages_at_recorded_timing(tmp_path, dds_env
         except subprocess.TimeoutExpired:
             recorder.kill()
             rec_text, _ = recorder.communicate()
-        sub.close()
-    with sub.lock:
-        got = list(sub.got)
-    data = [g for g in got if g[1] != "/clock"]
-    clocks = [g for g in got if g[1] == "/clock"]
+    return replay, recorder, rec_text, delay
 
-    # the same messages, per topic in order and with the same content
-    assert len(data) == len(recorded), (len(data), len(recorded), replay.stdout)
-    for topic in TOPICS:
-        if topic == "/clock":
-            continue
-        want = [_plain(m) for tp, _, _, m in recorded if tp == topic]
-        have = [_plain(idl.to_dict(s)) for _, tp, s in data if tp == topic]
-        assert have == want, topic
-    slack = 3 * delay                              # the machine's load now (0 on an idle one)
+
+def _check_order_and_timing(data, recorded, delay, slack):
+    """Arrival order and timing of the received messages against the recorded log times; returns
+    (arrival times in recorded order, recorded offsets [s], timing deviations [s])."""
     # per topic (one writer each) the order is exact; across topics (DDS orders per writer only)
     # wherever log times are more than twice the timing tolerance apart
     pos = {}
@@ -208,17 +195,23 @@ def test_replay_publishes_recorded_messages_at_recorded_timing(tmp_path, dds_env
     dev -= np.median(dev)
     assert np.max(np.abs(dev)) <= TOL_S + slack, \
         f"timing deviation up to {np.max(np.abs(dev)) * 1e3:.1f} ms (scheduling delay {delay * 1e3:.1f} ms)"
-    # /clock: the recorded time at each wall offset (up to a common offset)
+    return a, offsets, dev
+
+
+def _check_clock(clocks, a, offsets, slack):
+    """/clock: the recorded time at each wall offset (up to a common offset); returns the deviations
+    of the ticks between the first and the last [s]."""
     assert len(clocks) >= 30                       # 40 Hz over ~1.2 s
     cl = np.array([(s.clock.sec * 1_000_000_000 + s.clock.nanosec - T0) / 1e9 for _, _, s in clocks])
     assert np.all(np.diff(cl) >= 0) and cl[0] == 0.0 and cl[-1] == pytest.approx(offsets.max(), abs=0.01)
     cdev = cl - (np.array([t for t, _, _ in clocks]) - a.min())
     cdev -= np.median(cdev[1:-1])                  # first/last: published at start/end, not on a tick
     assert np.max(np.abs(cdev[1:-1])) <= CLOCK_TOL_S + slack
-    print(f"max message timing deviation {np.max(np.abs(dev)) * 1e3:.1f} ms, "
-          f"/clock {np.max(np.abs(cdev[1:-1])) * 1e3:.1f} ms")
+    return cdev[1:-1]
 
-    # the recorder process closed cleanly on SIGTERM and holds the same messages at the same timing
+
+def _check_rerecording(recorder, rec_text, rec_out, recorded, clocks, slack):
+    """The recorder process closed cleanly on SIGTERM and holds the same messages at the same timing."""
     assert recorder.returncode == 0, rec_text
     assert not bag_info(rec_out).truncated
     run = load_run(rec_out)
@@ -233,3 +226,36 @@ def test_replay_publishes_recorded_messages_at_recorded_timing(tmp_path, dds_env
     rdev = (rlogs - rlogs[0] - (want - want[0])) / 1e9
     assert np.max(np.abs(rdev - np.median(rdev))) <= RECORDER_TOL_S + slack
     assert "written" in rec_text and "received" in rec_text
+
+
+def test_replay_publishes_recorded_messages_at_recorded_timing(tmp_path, dds_env):
+    bag = tmp_path / "recorded.mcap"
+    _write_recording(bag)
+    recorded = [m for m in iter_messages(bag) if m[0] != "/clock"]
+    delay = _scheduling_delay()
+    domain_id = int(dds_env["ROS_DOMAIN_ID"])
+    sub = RawSubscriber(domain_id)
+    rec_out = tmp_path / "rerecorded.mcap"
+    try:
+        replay, recorder, rec_text, delay = _replay_with_recorder(bag, rec_out, dds_env, delay)
+    finally:
+        sub.close()
+    with sub.lock:
+        got = list(sub.got)
+    data = [g for g in got if g[1] != "/clock"]
+    clocks = [g for g in got if g[1] == "/clock"]
+
+    # the same messages, per topic in order and with the same content
+    assert len(data) == len(recorded), (len(data), len(recorded), replay.stdout)
+    for topic in TOPICS:
+        if topic == "/clock":
+            continue
+        want = [_plain(m) for tp, _, _, m in recorded if tp == topic]
+        have = [_plain(idl.to_dict(s)) for _, tp, s in data if tp == topic]
+        assert have == want, topic
+    slack = 3 * delay                              # the machine's load now (0 on an idle one)
+    a, offsets, dev = _check_order_and_timing(data, recorded, delay, slack)
+    cdev = _check_clock(clocks, a, offsets, slack)
+    print(f"max message timing deviation {np.max(np.abs(dev)) * 1e3:.1f} ms, "
+          f"/clock {np.max(np.abs(cdev)) * 1e3:.1f} ms")
+    _check_rerecording(recorder, rec_text, rec_out, recorded, clocks, slack)

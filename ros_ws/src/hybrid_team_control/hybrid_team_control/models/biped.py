@@ -418,28 +418,7 @@ class Biped:
         ddq_dv = self.matrix_to_paper(data.ddq_dv.copy()) - self.friction * Minv
         ap = pin.aba(model, data, qp, vp, tau)
         pin.computeForwardKinematicsDerivatives(model, data, qp, vp, ap)
-        # Frame derivatives, paper columns.  Pinocchio's LOCAL_WORLD_ALIGNED partials omit the
-        # rotation of the expression frame about the moving point: d v_lin/dq = v_dq + [w]x J_lin,
-        # and for the classical acceleration a_c = a_lin + w x v_lin the terms below
-        # (checked against central differences in tests/test_biped.py).
-        N = np.zeros((8, N_Q))          # d(J_b qdot_t)/dq at fixed qdot
-        Aq = np.zeros((8, N_Q))         # d(classical accel)/dq  (fixed qdot, qddot)
-        Av = np.zeros((8, N_Q))         # d/dqdot
-        Aa = np.zeros((8, N_Q))         # d/dqddot
-        for leg, fid in enumerate(self.ankle_frames):
-            v_dq, a_dq, a_dv, a_da = pin.getFrameAccelerationDerivatives(model, data, fid, self._lwa)
-            vel = pin.getFrameVelocity(model, data, fid, self._lwa)
-            acc = pin.getFrameAcceleration(model, data, fid, self._lwa)
-            J = Jframes[leg]
-            skew_w, skew_v = pin.skew(vel.angular), pin.skew(vel.linear)
-            vlin_dq = v_dq[:3] + skew_w @ J[:3]
-            cl_dq = a_dq[:3] + pin.skew(acc.angular) @ J[:3] + skew_w @ vlin_dq - skew_v @ v_dq[3:]
-            cl_dv = a_dv[:3] + skew_w @ J[:3] - skew_v @ J[3:]
-            rows = slice(4 * leg, 4 * leg + 4)
-            N[rows] = np.vstack([vlin_dq, v_dq[5:6]])[:, PIN_OF_PAPER]
-            Aq[rows] = np.vstack([cl_dq, a_dq[5:6]])[:, PIN_OF_PAPER]
-            Av[rows] = np.vstack([cl_dv, a_dv[5:6]])[:, PIN_OF_PAPER]
-            Aa[rows] = a_da[_ROWS][:, PIN_OF_PAPER]
+        N, Aq, Av, Aa = self._ankle_frame_derivatives(Jframes)
         JE = np.eye(N_Q)
         JE[:8, :8] = Jb_inv
         Dq = np.zeros((N_Q, N_Q))
@@ -482,3 +461,34 @@ class Biped:
         A[23:27, 0:12] = qdd_q[8:]
         A[23:27, 15:27] = qdd_V[8:]
         return A
+
+    def _ankle_frame_derivatives(self, Jframes) -> tuple:
+        """(N, Aq, Av, Aa), each (8, N_Q) in paper columns, of the ankle task rows (J_b of (15)):
+        d(J_b qdot)/dq at fixed qdot and d(classical ankle acceleration)/d(q, qdot, qddot), from the
+        kinematics derivatives Pinocchio holds in self.data (computeForwardKinematicsDerivatives).
+
+        Pinocchio's LOCAL_WORLD_ALIGNED partials omit the rotation of the expression frame about the
+        moving point: d v_lin/dq = v_dq + [w]x J_lin, and for the classical acceleration
+        a_c = a_lin + w x v_lin the terms below (checked against central differences in
+        tests/test_biped.py).
+        """
+        model, data = self.model, self.data
+        N = np.zeros((8, N_Q))          # d(J_b qdot_t)/dq at fixed qdot
+        Aq = np.zeros((8, N_Q))         # d(classical accel)/dq  (fixed qdot, qddot)
+        Av = np.zeros((8, N_Q))         # d/dqdot
+        Aa = np.zeros((8, N_Q))         # d/dqddot
+        for leg, fid in enumerate(self.ankle_frames):
+            v_dq, a_dq, a_dv, a_da = pin.getFrameAccelerationDerivatives(model, data, fid, self._lwa)
+            vel = pin.getFrameVelocity(model, data, fid, self._lwa)
+            acc = pin.getFrameAcceleration(model, data, fid, self._lwa)
+            J = Jframes[leg]
+            skew_w, skew_v = pin.skew(vel.angular), pin.skew(vel.linear)
+            vlin_dq = v_dq[:3] + skew_w @ J[:3]
+            cl_dq = a_dq[:3] + pin.skew(acc.angular) @ J[:3] + skew_w @ vlin_dq - skew_v @ v_dq[3:]
+            cl_dv = a_dv[:3] + skew_w @ J[:3] - skew_v @ J[3:]
+            rows = slice(4 * leg, 4 * leg + 4)
+            N[rows] = np.vstack([vlin_dq, v_dq[5:6]])[:, PIN_OF_PAPER]
+            Aq[rows] = np.vstack([cl_dq, a_dq[5:6]])[:, PIN_OF_PAPER]
+            Av[rows] = np.vstack([cl_dv, a_dv[5:6]])[:, PIN_OF_PAPER]
+            Aa[rows] = a_da[_ROWS][:, PIN_OF_PAPER]
+        return N, Aq, Av, Aa
