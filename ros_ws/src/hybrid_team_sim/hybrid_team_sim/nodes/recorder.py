@@ -118,71 +118,34 @@ def run_recorder(output, topics=None, agents=None, scenario=None, scenario_yaml=
     when none of agents / teams / topics is given (`select_topics`); `run_id` (N40) is stored with it
     (metadata hybrid_team/run_id), so that a reader can tell this run's messages from another's.
     Returns the Recorder summary (+ "ok", "error", "signal")."""
-    from hybrid_team_control.transport import create_node, qos
+    from hybrid_team_control.transport import create_node
 
     log = log or _print
-    from ..recording.mcap_writer import (DEFAULT_CHUNK_SIZE, DEFAULT_COMPRESSION,
-                                         DEFAULT_FLUSH_INTERVAL_S, SCENARIO_METADATA, BagWriter)
     from ..recording.recorder import Recorder
 
     explicit = bool(agents or teams or topics)
-    sc = None
-    if scenario is not None and (not explicit or chunk_size is None):
-        try:
-            from hybrid_team_control.runtime.scenario import load_scenario
-            sc = load_scenario(scenario, check_gain_files=False)
-        except ImportError:
-            sc = None
-        except ValueError as exc:
-            if not explicit:
-                raise
-            log(f"[recorder] warning: {exc}")            # topics given: record anyway
-            sc = None
-        if sc is not None and chunk_size is None:
-            chunk_size = sc.config.recording.chunk_size
+    sc = _recorded_scenario(scenario, explicit, log)
+    if sc is not None and chunk_size is None:
+        chunk_size = sc.config.recording.chunk_size
     specs = select_topics(agents, topics, teams, None if explicit else sc, clock=clock,
                           reference=reference)
     if scenario is not None and scenario_yaml is None:
         scenario_yaml = Path(scenario).read_text()
     out = Path(output)
     out.parent.mkdir(parents=True, exist_ok=True)
-    writer = BagWriter(out, chunk_size=chunk_size or DEFAULT_CHUNK_SIZE,
-                       compression=DEFAULT_COMPRESSION if compression == "default" else compression,
-                       flush_interval_s=DEFAULT_FLUSH_INTERVAL_S if flush_interval is None
-                       else flush_interval)
+    writer = _open_writer(out, chunk_size, compression, flush_interval)
     own_node = node is None
     flag = _StopFlag(stop).install()
     rec = None
     error = None
     try:
-        extra = {"scenario_path": str(scenario)} if scenario else {}
-        if run_id:
-            extra["run_id"] = str(run_id)
-        if scenario_yaml is not None:
-            writer.add_scenario(scenario_yaml, **extra)
-        elif run_id:
-            writer.add_metadata(SCENARIO_METADATA, extra)
+        _store_run_metadata(writer, scenario, scenario_yaml, run_id)
         rec = Recorder(writer, specs)
-        subs = []
         if own_node:
             node = create_node("recorder", backend=backend, args=args if args is not None else [])
-        for topic, typ in specs:
-            # deep reader queues (nothing lost while the writer compresses a chunk); transient
-            # local only where the publisher offers it (else the QoS would not match)
-            q = qos.QosProfile(durability="transient_local" if topic == "/formation/reference"
-                               else "volatile", depth=1000)
-            subs.append(node.create_subscription(typ, topic, rec.callback(topic), q, raw=True))
+        subs = _subscribe(node, specs, rec)
         log(f"[recorder] recording {len(specs)} topics to {out}")
-        ready = False
-        end = None if duration is None else time.monotonic() + float(duration)
-        while not flag.is_set() and node.ok():
-            if end is not None and time.monotonic() >= end:
-                break
-            node.spin_once(0.05)
-            rec.tick()
-            if not ready and all(sub.matched_count() >= 1 for sub in subs):
-                ready = True                  # every topic has a publisher: the launcher may start
-                print("READY recorder", flush=True)
+        _record_until_stopped(node, subs, rec, flag, duration)
         _drain(node)
     except KeyboardInterrupt:          # rclpy's SIGINT: a normal stop, the file is closed below
         pass
@@ -205,6 +168,70 @@ def run_recorder(output, topics=None, agents=None, scenario=None, scenario_yaml=
     if "received" in summary:          # for the launcher's loss check (against PUBLISHED lines)
         print("RECORDED " + json.dumps(summary["received"], sort_keys=True), flush=True)
     return summary
+
+
+def _recorded_scenario(scenario, explicit: bool, log):
+    """The scenario file loaded (gains not checked), or None; a bad file is an error only when it
+    decides what is recorded (no agents, teams or topics given), else a warning."""
+    if scenario is None:
+        return None
+    try:
+        from hybrid_team_control.runtime.scenario import load_scenario
+        return load_scenario(scenario, check_gain_files=False)
+    except ImportError:
+        return None
+    except ValueError as exc:
+        if not explicit:
+            raise
+        log(f"[recorder] warning: {exc}")            # topics given: record anyway
+        return None
+
+
+def _open_writer(out: Path, chunk_size, compression, flush_interval):
+    from ..recording.mcap_writer import (DEFAULT_CHUNK_SIZE, DEFAULT_COMPRESSION, DEFAULT_FLUSH_INTERVAL_S,
+                                         BagWriter)
+    return BagWriter(out, chunk_size=chunk_size or DEFAULT_CHUNK_SIZE,
+                     compression=DEFAULT_COMPRESSION if compression == "default" else compression,
+                     flush_interval_s=DEFAULT_FLUSH_INTERVAL_S if flush_interval is None else flush_interval)
+
+
+def _store_run_metadata(writer, scenario, scenario_yaml, run_id: int) -> None:
+    """The scenario text and path, and the run id (N40), as the recording's metadata."""
+    from ..recording.mcap_writer import SCENARIO_METADATA
+    extra = {"scenario_path": str(scenario)} if scenario else {}
+    if run_id:
+        extra["run_id"] = str(run_id)
+    if scenario_yaml is not None:
+        writer.add_scenario(scenario_yaml, **extra)
+    elif run_id:
+        writer.add_metadata(SCENARIO_METADATA, extra)
+
+
+def _subscribe(node, specs, rec) -> list:
+    """One raw subscription per topic: deep reader queues (nothing lost while the writer compresses
+    a chunk); transient local only where the publisher offers it (else the QoS would not match)."""
+    from hybrid_team_control.transport import qos
+    subs = []
+    for topic, typ in specs:
+        q = qos.QosProfile(durability="transient_local" if topic == "/formation/reference"
+                           else "volatile", depth=1000)
+        subs.append(node.create_subscription(typ, topic, rec.callback(topic), q, raw=True))
+    return subs
+
+
+def _record_until_stopped(node, subs, rec, flag, duration) -> None:
+    """Spin until the stop flag, the node's shutdown or `duration` s; prints READY once every topic
+    has a publisher (the launcher starts the run then)."""
+    ready = False
+    end = None if duration is None else time.monotonic() + float(duration)
+    while not flag.is_set() and node.ok():
+        if end is not None and time.monotonic() >= end:
+            break
+        node.spin_once(0.05)
+        rec.tick()
+        if not ready and all(sub.matched_count() >= 1 for sub in subs):
+            ready = True
+            print("READY recorder", flush=True)
 
 
 DRAIN_QUIET_S, DRAIN_MAX_S = 0.2, 5.0
