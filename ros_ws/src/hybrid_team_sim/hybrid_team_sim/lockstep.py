@@ -22,7 +22,9 @@ import numpy as np
 
 from hybrid_team_control.models.roles import TORQUE_SIZE
 from hybrid_team_control.runtime.agent_topics import Inbox, Outbox
-from hybrid_team_control.runtime.messages import T_CLOCK, Factory, vec
+# AgentState.status (how the agent got to the published state) and .role, from AgentState.msg
+from hybrid_team_control.runtime.messages import (STATUS_FALLBACK, STATUS_FROZEN, STATUS_HELD,
+                                                  STATUS_INTEGRATED, T_CLOCK, Factory, role_code, vec)
 from hybrid_team_control.runtime.node_set import simulator_count
 from hybrid_team_control.runtime.run_identity import RunIdentity
 from hybrid_team_control.transport import qos
@@ -30,8 +32,6 @@ from hybrid_team_control.transport import qos
 from .fallback import SafeInput
 from .plant import PlantSimulator
 
-# AgentState.status (hybrid_team_msgs/msg/AgentState.msg): how the agent got to the published state
-STATUS_INTEGRATED, STATUS_FROZEN, STATUS_HELD, STATUS_FALLBACK = 0, 1, 2, 3
 
 
 class SimulatorHost:
@@ -170,7 +170,7 @@ class SimulatorHost:
         """The AgentState of agent `a` at the current step."""
         f, sim = self.f, self.sim
         return f.State(header=f.header(sim.t), run_id=self.run.id, agent_id=a.agent_id, team=a.team, index=a.index,
-                       role=0 if a.role == "leader" else 1, step=sim.k,
+                       role=role_code(a.role), step=sim.k,
                        status=STATUS_FROZEN if a.agent_id in sim.failed else self.input_status[a.agent_id],
                        state=f.floats(sim.X[a.agent_id]))
 

@@ -5,6 +5,8 @@ import math
 
 import numpy as np
 
+from ..models.roles import FOLLOWER, LEADER
+from ..transport import msg_defs
 from ..transport import qos as qos_mod
 
 # /formation/reference: transient local with a history deep enough for the look-ahead window (N24)
@@ -18,6 +20,30 @@ T_INJECTED = "hybrid_team_msgs/msg/InjectedTerms"
 T_CLOCK = "rosgraph_msgs/msg/Clock"
 T_TIME = "builtin_interfaces/msg/Time"
 T_HEADER = "std_msgs/msg/Header"
+
+
+def message_constants(type_name: str) -> dict:
+    """name -> value of the constants a .msg file defines (the file is the one source of truth)."""
+    return {c.name: c.value for c in msg_defs.load(type_name).constants}
+
+
+_STATE_CONSTANTS = message_constants(T_STATE)
+# AgentState.role and AgentState.status (hybrid_team_msgs/msg/AgentState.msg)
+ROLE_CODES = {LEADER: _STATE_CONSTANTS["ROLE_LEADER"], FOLLOWER: _STATE_CONSTANTS["ROLE_FOLLOWER"]}
+STATUS_INTEGRATED = _STATE_CONSTANTS["STATUS_INTEGRATED"]
+STATUS_FROZEN = _STATE_CONSTANTS["STATUS_FROZEN"]
+STATUS_HELD = _STATE_CONSTANTS["STATUS_HELD"]
+STATUS_FALLBACK = _STATE_CONSTANTS["STATUS_FALLBACK"]
+
+
+def role_code(role: str) -> int:
+    """AgentState.role of a role name."""
+    return ROLE_CODES[role]
+
+
+def role_of_code(code: int) -> str:
+    """The role name of an AgentState.role value (ROLE_LEADER, any other value a follower)."""
+    return LEADER if int(code) == ROLE_CODES[LEADER] else FOLLOWER
 
 
 def split_time(t: float) -> tuple:

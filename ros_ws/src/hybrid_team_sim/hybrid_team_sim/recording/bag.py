@@ -43,6 +43,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hybrid_team_control.runtime.messages import role_of_code
+
 from .run_data import AgentSeries, RunData
 from .codec_decoder import (_ColTable, _Decoders, _MergedTable, _ObjTable, _explode, _fill_tables, _gc_paused,
                             _iter_codec, _reference_columns, _reference_lists, _table)
@@ -110,6 +112,22 @@ def _load_run_codec(p: Path, complete: bool) -> RunData:
     result as the rosbags path (`_load_run_rosbags`), field by field."""
     raw, metadata = _read_raw(p, complete)
     dec = _Decoders(p, raw)
+    topics, pieces = _topic_tables(dec, _channels_by_topic(raw, dec))
+    counts = {topic: n for _, topic, n, _ in topics}
+    clock, ref_cols, ref_lists = _clock_and_reference(topics)
+    dropped: dict = {}
+    agents = _agent_series(_agent_tables(pieces), dropped, recorded_run_id(metadata))
+    if ref_cols is not None:
+        reference_t, r01, offsets = ref_cols
+    else:
+        reference_t, r01, offsets = _reference_arrays(*ref_lists, dropped)
+    return RunData(path=str(p), agents=agents, reference_t=reference_t, r01=r01, offsets=offsets,
+                   clock=np.asarray(clock, dtype=float), metadata=metadata,
+                   message_counts=counts, truncated=not complete, dropped=dropped)
+
+
+def _channels_by_topic(raw, dec) -> dict:
+    """topic -> [(channel id, log times, orders, raw messages)], each channel sorted by log time."""
     per_topic: dict = {}
     for cid in raw.times:
         ch = dec.channel(cid)
@@ -121,8 +139,15 @@ def _load_run_codec(p: Path, complete: bool) -> RunData:
             datas, orders = [datas[i] for i in perm], [orders[i] for i in perm]
         if datas:
             per_topic.setdefault(ch[0], []).append((cid, t, orders, datas))
+    return per_topic
+
+
+def _topic_tables(dec, per_topic: dict) -> tuple:
+    """([(first message, topic, count, table or None)] in the order of first messages, and
+    (agent id, kind) -> [(table, log times, orders, elements)]): per-team arrays exploded per agent,
+    several channels of one topic merged."""
     topics = []
-    pieces: dict = {}                    # (agent_id, kind) -> [(table, log times, orders, elements)]
+    pieces: dict = {}
     for topic, parts in per_topic.items():
         first = min((int(x[1][0]), int(x[2][0])) for x in parts)
         arrays = [x for x in parts if _team_array(topic, dec.channel(x[0])[1])]
@@ -137,17 +162,7 @@ def _load_run_codec(p: Path, complete: bool) -> RunData:
             topics.append((first, topic, sum(len(x[3]) for x in arrays), None))
             if not parts:
                 continue
-        if len(parts) == 1:
-            cid, t, orders, datas = parts[0]
-            relevant = topic in ("/clock", "/formation/reference") or _AGENT_TOPIC.match(topic)
-            codec = dec.codec(cid) if relevant else None
-            table = _table(codec, datas, lambda cid=cid, datas=datas, t=t: dec.decode_all(cid, datas, t))
-        else:                                         # several channels on one topic: merge
-            t = np.concatenate([x[1] for x in parts])
-            o = np.concatenate([np.asarray(x[2], dtype=np.int64) for x in parts])
-            allm = [m for x in parts for m in dec.decode_all(x[0], x[3], x[1])]
-            idx = np.lexsort((o, t))
-            t, orders, table = t[idx], o[idx].tolist(), _ObjTable([allm[i] for i in idx])
+        t, orders, table = _one_table(dec, topic, parts)
         if arrays:                                    # other channels on a per-team topic
             topics[-1] = (first, topic, topics[-1][2] + table.n, None)
         else:
@@ -157,49 +172,66 @@ def _load_run_codec(p: Path, complete: bool) -> RunData:
             pieces.setdefault((m["agent"], m["kind"]), []).append(
                 (table, t, orders, np.zeros(len(orders), dtype=np.int64)))
     topics.sort(key=lambda x: x[0])                   # topics in the order of their first message
+    return topics, pieces
 
-    counts: dict = {}
-    per_agent: dict = {}                 # agent_id -> kind -> table
-    ref_t, ref_r01, ref_offsets, clock, ref_cols = [], [], [], np.zeros(0), None
-    # agents in the order of their first message (or array element), as the reference path
+
+def _one_table(dec, topic: str, parts: list) -> tuple:
+    """(log times, orders, table) of a topic's channels: one channel column-wise where it can be,
+    several merged message by message in (log time, order)."""
+    if len(parts) == 1:
+        cid, t, orders, datas = parts[0]
+        relevant = topic in ("/clock", "/formation/reference") or _AGENT_TOPIC.match(topic)
+        codec = dec.codec(cid) if relevant else None
+        return t, orders, _table(codec, datas, lambda: dec.decode_all(cid, datas, t))
+    t = np.concatenate([x[1] for x in parts])
+    o = np.concatenate([np.asarray(x[2], dtype=np.int64) for x in parts])
+    allm = [m for x in parts for m in dec.decode_all(x[0], x[3], x[1])]
+    idx = np.lexsort((o, t))
+    return t[idx], o[idx].tolist(), _ObjTable([allm[i] for i in idx])
+
+
+def _agent_tables(pieces: dict) -> dict:
+    """agent id -> kind -> table, agents in the order of their first message (or array element),
+    as the reference path orders them."""
+    per_agent: dict = {}
     firsts = sorted((min((int(pc[1][0]), int(pc[2][0]), int(pc[3][0])) for pc in lst), key)
                     for key, lst in pieces.items())
     for _, (aid, kind) in firsts:
         lst = pieces[(aid, kind)]
         per_agent.setdefault(aid, {})[kind] = lst[0][0] if len(lst) == 1 else _MergedTable(lst)
-    for _, topic, n, table in topics:
-        counts[topic] = n
+    return per_agent
+
+
+def _clock_and_reference(topics: list) -> tuple:
+    """(/clock times, the reference as columns or None, the reference as lists when not columns)."""
+    clock, ref_cols, ref_lists = np.zeros(0), None, ([], [], [])
+    for _, topic, _, table in topics:
         if table is None:
             continue
         if topic == "/clock":
             clock = table.time(("clock",)) if isinstance(table, _ColTable) else \
                 np.array([int(m.clock.sec) + int(m.clock.nanosec) * 1e-9 for m in table.msgs], dtype=float)
-            continue
-        if topic == "/formation/reference":
+        elif topic == "/formation/reference":
             ref_cols = _reference_columns(table)
             if ref_cols is None:
-                ref_t, ref_r01, ref_offsets = _reference_lists(table)
-            continue
+                ref_lists = _reference_lists(table)
+    return clock, ref_cols, ref_lists
 
-    dropped: dict = {}
+
+def _agent_series(per_agent: dict, dropped: dict, run_id: int) -> dict:
+    """agent id -> AgentSeries filled from its tables (another run's samples counted in `dropped`),
+    sorted by (team, index); team, index and role from the states where recorded."""
     agents = {}
     for agent_id, kinds in per_agent.items():
         team, index, role = _parse_agent_id(agent_id)
         states = kinds.get("state")
         if states is not None:
             team, index = int(states.first("team")), int(states.first("index"))
-            role = "leader" if int(states.first("role")) == 0 else "follower"
+            role = role_of_code(int(states.first("role")))
         a = AgentSeries(agent_id=agent_id, team=team, index=index, role=role)
-        _fill_tables(a, kinds, agent_id, dropped, recorded_run_id(metadata))
+        _fill_tables(a, kinds, agent_id, dropped, run_id)
         agents[agent_id] = a
-    agents = dict(sorted(agents.items(), key=lambda kv: (kv[1].team, kv[1].index, kv[0])))
-    if ref_cols is not None:
-        reference_t, r01, offsets = ref_cols
-    else:
-        reference_t, r01, offsets = _reference_arrays(ref_t, ref_r01, ref_offsets, dropped)
-    return RunData(path=str(p), agents=agents, reference_t=reference_t, r01=r01, offsets=offsets,
-                   clock=np.asarray(clock, dtype=float), metadata=metadata,
-                   message_counts=counts, truncated=not complete, dropped=dropped)
+    return dict(sorted(agents.items(), key=lambda kv: (kv[1].team, kv[1].index, kv[0])))
 
 
 def recover(path, out_path, chunk_size: int = 1024 * 1024) -> BagInfo:

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hybrid_team_control.runtime.messages import role_of_code
+
 from .run_data import AgentSeries, RunData
 from .mcap_records import BagError, BagInfo, TopicInfo, _Scan, _scan
 from .run_arrays import (STALE_FIELD, _AGENT_TOPIC, _parse_agent_id, _reference_arrays, _reselect, _stack, _stamp,
@@ -189,7 +191,7 @@ def _load_run_rosbags(p: Path, complete: bool) -> RunData:
         if states:
             s0 = states[0]
             team, index = int(s0["team"]), int(s0["index"])
-            role = "leader" if int(s0["role"]) == 0 else "follower"
+            role = role_of_code(s0["role"])
         a = AgentSeries(agent_id=agent_id, team=team, index=index, role=role)
         _fill(a, kinds, agent_id, dropped, recorded_run_id(info.metadata))
         agents[agent_id] = a
