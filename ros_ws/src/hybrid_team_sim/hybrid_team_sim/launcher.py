@@ -258,6 +258,66 @@ class Launch:
         """Stop a running `run()` from another thread, as SIGINT to the launcher would."""
         self.stop_requested.set()
 
+    def _start_all(self, ready_timeout: float, stopping, interrupted: dict) -> None:
+        """Start every process and wait for every READY; a death, a stop or `ready_timeout` s
+        without all of them is a RuntimeError naming why."""
+        t0 = time.monotonic()
+        for p in self.procs:
+            self._start(p)
+        self.log(f"launch: {len(self.procs)} processes started (run id {self.run_id}); waiting for every node's "
+                 f"endpoints to match ...")
+        while not all(p.ready.is_set() for p in self.procs):
+            self._check_deaths()
+            if self.died or stopping():
+                raise RuntimeError("a node died before the start" if self.died
+                                   else f"stopped by {interrupted['signal']} before the start")
+            if time.monotonic() - t0 > ready_timeout:
+                late = [p.name for p in self.procs if not p.ready.is_set()]
+                raise RuntimeError(f"nodes not matched after {ready_timeout:.0f} s: {', '.join(late)}")
+            time.sleep(0.05)
+        self.log(f"launch: all {len(self.procs)} nodes matched after {time.monotonic() - t0:.1f} s; "
+                 f"starting the simulation")
+
+    def _supervise(self, sims: list, stopping, interrupted: dict) -> None:
+        """Until every simulator has exited (or a stop): report deaths, restart what is due (N39)."""
+        while any(p.popen.poll() is None for p in sims):
+            if stopping():
+                self.log(f"launch: interrupted ({interrupted['signal']}); stopping all nodes")
+                break
+            self._check_deaths()
+            self._respawn_due()
+            time.sleep(0.05)
+        for p in self.procs:
+            p.restart_at = None                  # the run is over: no more restarts
+        for p in sims:
+            p.expected_exit = p.popen.poll() is not None and p.popen.returncode == 0
+        self._check_deaths()
+        time.sleep(0.3)                      # recorder: let the last samples arrive
+
+    def _report_end(self, rec: dict | None) -> None:
+        """Warn about another run's messages, another node set's /clock and an incomplete recording."""
+        foreign = (self.summary or {}).get("foreign_clock_publishers")
+        other_runs = (self.summary or {}).get("foreign_run_messages")
+        if other_runs:
+            self.log(f"launch: WARNING: the simulator(s) dropped {other_runs} command(s) of another run "
+                     f"(run id other than {self.run_id}) on this ROS domain (N40)")
+        if foreign:
+            self.log(f"launch: WARNING: {foreign} /clock publisher(s) of another node set appeared on this "
+                     f"ROS domain during the run; its messages may have mixed with this run's (N35)")
+        if rec is None:
+            return
+        if rec["missing"]:
+            lost = ", ".join(f"{t} {n}" for t, n in rec["missing"].items())
+            self.log(f"launch: WARNING: the recording lacks samples the nodes published: {lost}")
+        elif rec.get("error"):
+            self.log(f"launch: WARNING: recording not verified: {rec['error']}")
+        elif rec["unverified"]:
+            self.log(f"launch: recording: nothing missing from the nodes that reported; not verified for "
+                     f"{', '.join(rec['unverified'])} (exited without reporting)")
+        else:
+            self.log(f"launch: recording complete: {sum(self.recorded.values())} samples on {len(self.recorded)} "
+                     f"topics, every one the nodes published")
+
     def run(self, ready_timeout: float = 120.0) -> dict:
         sims = [p for p in self.procs if p.name.startswith("plant_simulator")]
         interrupted = {"flag": False, "signal": None}
@@ -277,63 +337,19 @@ class Launch:
         prev = ({sig: signal.signal(sig, on_stop) for sig in STOP_SIGNALS}
                 if main_thread else None)
         try:
-            t0 = time.monotonic()
-            for p in self.procs:
-                self._start(p)
-            self.log(f"launch: {len(self.procs)} processes started (run id {self.run_id}); waiting for every node's "
-                     f"endpoints to match ...")
-            while not all(p.ready.is_set() for p in self.procs):
-                self._check_deaths()
-                if self.died or stopping():
-                    raise RuntimeError("a node died before the start" if self.died
-                                       else f"stopped by {interrupted['signal']} before the start")
-                if time.monotonic() - t0 > ready_timeout:
-                    late = [p.name for p in self.procs if not p.ready.is_set()]
-                    raise RuntimeError(f"nodes not matched after {ready_timeout:.0f} s: {', '.join(late)}")
-                time.sleep(0.05)
-            self.log(f"launch: all {len(self.procs)} nodes matched after {time.monotonic() - t0:.1f} s; starting the simulation")
+            self._start_all(ready_timeout, stopping, interrupted)
             for p in sims:
                 p.popen.stdin.write("start\n")
                 p.popen.stdin.flush()
             self.started = True
-            while any(p.popen.poll() is None for p in sims):
-                if stopping():
-                    self.log(f"launch: interrupted ({interrupted['signal']}); stopping all nodes")
-                    break
-                self._check_deaths()
-                self._respawn_due()
-                time.sleep(0.05)
-            for p in self.procs:
-                p.restart_at = None                  # the run is over: no more restarts
-            for p in sims:
-                p.expected_exit = p.popen.poll() is not None and p.popen.returncode == 0
-            self._check_deaths()
-            time.sleep(0.3)                      # recorder: let the last samples arrive
+            self._supervise(sims, stopping, interrupted)
         finally:
             self.stop()
             if main_thread:
                 for sig, handler in prev.items():
                     signal.signal(sig, handler)
         rec = self.recording_check()
-        foreign = (self.summary or {}).get("foreign_clock_publishers")
-        other_runs = (self.summary or {}).get("foreign_run_messages")
-        if other_runs:
-            self.log(f"launch: WARNING: the simulator(s) dropped {other_runs} command(s) of another run "
-                     f"(run id other than {self.run_id}) on this ROS domain (N40)")
-        if foreign:
-            self.log(f"launch: WARNING: {foreign} /clock publisher(s) of another node set appeared on this "
-                     f"ROS domain during the run; its messages may have mixed with this run's (N35)")
-        if rec is not None and rec["missing"]:
-            lost = ", ".join(f"{t} {n}" for t, n in rec["missing"].items())
-            self.log(f"launch: WARNING: the recording lacks samples the nodes published: {lost}")
-        elif rec is not None and rec.get("error"):
-            self.log(f"launch: WARNING: recording not verified: {rec['error']}")
-        elif rec is not None and rec["unverified"]:
-            self.log(f"launch: recording: nothing missing from the nodes that reported; not verified for "
-                     f"{', '.join(rec['unverified'])} (exited without reporting)")
-        elif rec is not None:
-            self.log(f"launch: recording complete: {sum(self.recorded.values())} samples on {len(self.recorded)} "
-                     f"topics, every one the nodes published")
+        self._report_end(rec)
         return {"summary": self.summary, "run_id": self.run_id, "died": self.died, "restarted": self.restarted,
                 "unrecovered": self.unrecovered(), "interrupted": interrupted["flag"],
                 "signal": interrupted["signal"], "recording": rec,
