@@ -242,6 +242,41 @@ class AgentState_(IdlStruct, typename="hybrid_team_msgs::msg::dds_::AgentState_"
         return super().deserialize(data, **kw)
 
 
+def _check_agent_state_cdr_by_hand(data: bytes, s) -> None:
+    """Decode the AgentState sample's CDR bytes by hand and compare with the sample `s` the raw
+    reader decoded: encapsulation CDR_LE, then plain CDR aligned from byte 4."""
+    assert data[:4] == b"\x00\x01\x00\x00"
+    body, pos = data[4:], 0
+
+    def take(fmt, align):
+        nonlocal pos
+        pos += -pos % align
+        vals = struct.unpack_from("<" + fmt, body, pos)
+        pos += struct.calcsize("<" + fmt)
+        return vals if len(vals) > 1 else vals[0]
+
+    def string():
+        nonlocal pos
+        n = take("I", 4)                               # length includes the NUL
+        text = body[pos:pos + n]
+        pos += n
+        assert text.endswith(b"\0")
+        return text[:-1].decode()
+
+    assert take("iI", 4) == (12, 345678901)            # header.stamp sec, nanosec
+    assert string() == "world"                          # header.frame_id
+    assert take("I", 4) == 123456789                    # run_id (N40)
+    assert string() == "team1/leader"                   # agent_id
+    assert take("H", 2) == 1 and take("H", 2) == 0      # team, index
+    assert take("B", 1) == 0                            # role
+    step = take("Q", 8)                                 # step: uint64, 8-aligned in XCDR1
+    assert step == s.step and step >= 1
+    assert take("B", 1) == 0                            # status: STATUS_INTEGRATED
+    n = take("I", 4)
+    assert n == 6 and list(take(f"{n}d", 8)) == [0.5 * i - 1.0 for i in range(6)]
+    assert len(body) - pos < 4                          # only padding to 4 bytes remains
+
+
 def test_raw_dds_reader_sees_ros2_names_and_cdr(domain):
     from cyclonedds.builtin import BuiltinDataReader, BuiltinTopicDcpsPublication
     from cyclonedds.domain import Domain, DomainParticipant
@@ -287,38 +322,7 @@ def test_raw_dds_reader_sees_ros2_names_and_cdr(domain):
         assert (s.run_id, s.agent_id, s.team, s.index, s.role) == (123456789, "team1/leader", 1, 0, 0)
         assert s.header.frame_id == "world" and s.state == [0.5 * i - 1.0 for i in range(6)]
 
-        # decode the CDR bytes by hand: encapsulation CDR_LE, then plain CDR aligned from byte 4
-        data = raw[0]
-        assert data[:4] == b"\x00\x01\x00\x00"
-        body, pos = data[4:], 0
-
-        def take(fmt, align):
-            nonlocal pos
-            pos += -pos % align
-            vals = struct.unpack_from("<" + fmt, body, pos)
-            pos += struct.calcsize("<" + fmt)
-            return vals if len(vals) > 1 else vals[0]
-
-        def string():
-            nonlocal pos
-            n = take("I", 4)                               # length includes the NUL
-            text = body[pos:pos + n]
-            pos += n
-            assert text.endswith(b"\0")
-            return text[:-1].decode()
-
-        assert take("iI", 4) == (12, 345678901)            # header.stamp sec, nanosec
-        assert string() == "world"                          # header.frame_id
-        assert take("I", 4) == 123456789                    # run_id (N40)
-        assert string() == "team1/leader"                   # agent_id
-        assert take("H", 2) == 1 and take("H", 2) == 0      # team, index
-        assert take("B", 1) == 0                            # role
-        step = take("Q", 8)                                 # step: uint64, 8-aligned in XCDR1
-        assert step == s.step and step >= 1
-        assert take("B", 1) == 0                            # status: STATUS_INTEGRATED
-        n = take("I", 4)
-        assert n == 6 and list(take(f"{n}d", 8)) == [0.5 * i - 1.0 for i in range(6)]
-        assert len(body) - pos < 4                          # only padding to 4 bytes remains
+        _check_agent_state_cdr_by_hand(raw[0], s)
     finally:
         _stop(pub)
         for e in (dp, dom):

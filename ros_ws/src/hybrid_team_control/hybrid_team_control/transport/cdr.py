@@ -23,6 +23,9 @@ Bad content raises CdrError (a ValueError) naming the type and the field. Each c
 generated versions of the same layout: a fast one (consecutive primitives merged into one
 struct.pack/unpack), and on any failure a traced one that re-runs the message field by field to
 say which field is wrong and why. Decoding never returns a partial message.
+
+This module is the runtime: the helpers the generated code calls, the light message classes and
+`Codec`, which compiles the source that cdr_codegen.py writes from the type's layout.
 """
 from __future__ import annotations
 
@@ -31,24 +34,18 @@ import keyword
 import math
 import numbers
 import struct
-import sys
 import threading
 from collections.abc import Mapping
 
 import numpy as np
 
 from . import msg_defs
+from .cdr_codegen import CODE_SIZES, HOST_LITTLE, generate_source
 
 __all__ = ["CdrError", "Codec", "codec", "message_class", "encode", "decode"]
 
-_PRIM = {  # .msg primitive -> struct code (size = alignment, XCDR1)
-    "bool": "?", "byte": "B", "char": "B", "int8": "b", "uint8": "B", "int16": "h", "uint16": "H",
-    "int32": "i", "uint32": "I", "int64": "q", "uint64": "Q", "float32": "f", "float64": "d",
-}
-_SIZE = {c: struct.calcsize("<" + c) for c in set(_PRIM.values())}
-_RANGE = {c: (-(1 << (8 * _SIZE[c] - 1)), (1 << (8 * _SIZE[c] - 1)) - 1) for c in "bhiq"}
-_RANGE.update({c: (0, (1 << (8 * _SIZE[c])) - 1) for c in "BHIQ"})
-_LITTLE = sys.byteorder == "little"
+_RANGE = {c: (-(1 << (8 * CODE_SIZES[c] - 1)), (1 << (8 * CODE_SIZES[c] - 1)) - 1) for c in "bhiq"}
+_RANGE.update({c: (0, (1 << (8 * CODE_SIZES[c])) - 1) for c in "BHIQ"})
 _ARRAY_CODE = {"d": "d", "f": "f", "b": "b", "B": "B", "h": "h", "H": "H", "i": "i", "I": "I",
                "q": "q", "Q": "Q"}                      # array.array typecodes of the same size
 _HDR_LE = b"\x00\x01\x00\x00"                           # CDR_LE, options 0 (as cyclonedds)
@@ -121,8 +118,8 @@ class _Packers(dict):
         return pack
 
 
-_PACK = {c: _Packers(c) for c in _SIZE}
-_DT = {c: np.dtype("<" + c) if c != "?" else np.dtype(np.bool_) for c in _SIZE}
+_PACK = {c: _Packers(c) for c in CODE_SIZES}
+_DT = {c: np.dtype("<" + c) if c != "?" else np.dtype(np.bool_) for c in CODE_SIZES}
 
 
 def _cb(v):
@@ -158,8 +155,8 @@ def _seq_bytes(v, code):
         raise _Bad(f"expected a sequence, got {_tn(v)}")
     elif isinstance(v, memoryview):
         v = v.tolist()
-    elif (isinstance(v, array.array) and _LITTLE and v.typecode == _ARRAY_CODE.get(code)
-          and v.itemsize == _SIZE[code]):
+    elif (isinstance(v, array.array) and HOST_LITTLE and v.typecode == _ARRAY_CODE.get(code)
+          and v.itemsize == CODE_SIZES[code]):
         return len(v), v.tobytes()
     else:
         v = list(v)
@@ -247,485 +244,6 @@ def _t_items(v, what):
         raise _Bad(f"expected a sequence of {what}, got {_tn(v)}")
     return v
 
-
-# ----------------------------------------------------------------------------------------------
-# Layout: the fields of a type with nested structs inlined, and the static alignment analysis
-
-class _Op:
-    """One wire item: kind prim|str|parr|u8arr|pseq|sarr|sseq|marr|mseq at attribute `path`."""
-
-    def __init__(self, kind, path, f, code=None):
-        self.kind, self.path, self.f, self.code = kind, path, f, code
-        self.size = _SIZE.get(code, 0)
-        self.n, self.bound = f.array_size, f.upper_bound
-
-
-def _layout(type_name: str, building=()):
-    """(ops, structs): ops in wire order; structs = [(path, type_name, [(field, path)])] in
-    post-order (children before parents), for building the decoded objects."""
-    ops, structs = [], []
-
-    def visit(t, path, chain):
-        if t in chain:
-            raise msg_defs.MsgDefinitionError(f"{t}: recursive message types are not supported")
-        mdef = msg_defs.load(t)
-        members = []
-        for f in mdef.fields:
-            if keyword.iskeyword(f.name):
-                raise msg_defs.MsgDefinitionError(f"{t}: field name {f.name!r} is a Python keyword")
-            if f.type == "wstring":
-                raise msg_defs.MsgDefinitionError(
-                    f"{t}: field {f.name}: wstring is not supported by the DDS backend")
-            p = path + (f.name,)
-            members.append((f.name, p))
-            if not f.is_primitive and not f.is_array:
-                visit(f.type, p, chain + (t,))
-                continue
-            if f.is_primitive and f.type != "string":
-                code = _PRIM[f.type]
-                if not f.is_array:
-                    kind = "prim"
-                elif f.array_size is None:
-                    kind = "pseq"
-                else:
-                    kind = "u8arr" if f.type in ("uint8", "byte", "char") else "parr"
-                ops.append(_Op(kind, p, f, code))
-            elif f.type == "string":
-                ops.append(_Op("str" if not f.is_array else "sseq" if f.array_size is None else "sarr", p, f))
-            else:
-                if f.type in chain + (t,):
-                    raise msg_defs.MsgDefinitionError(f"{t}: recursive message types are not supported")
-                ops.append(_Op("mseq" if f.array_size is None else "marr", p, f))
-        structs.append((path, t, members))
-
-    visit(msg_defs.normalize(type_name), (), tuple(building))
-    return ops, structs
-
-
-def _min_size(type_name: str) -> int:
-    """A lower bound of the encoded size (no padding), to reject absurd counts before looping."""
-    total = 0
-    for op in _layout(type_name)[0]:
-        k, n = op.kind, op.n or 0
-        total += {"prim": op.size, "str": 5, "parr": op.size * n, "u8arr": n, "pseq": 4, "sseq": 4,
-                  "sarr": 5 * n, "mseq": 4}.get(k, 0)
-        if k == "marr":
-            total += n * _min_size(op.f.type)
-    return total
-
-
-def _align(state, a):
-    """(static pad or None for a run-time one, new state); state = (m, r): pos = r (mod m)."""
-    m, r = state
-    if a == 1:
-        return 0, state
-    if m >= a:
-        pad = -r % a
-        return pad, (m, (r + pad) % m)
-    return None, (a, 0)
-
-
-def _adv(state, k):
-    return state[0], (state[1] + k) % state[0]
-
-
-def _join(s1, s2):
-    m = min(s1[0], s2[0])
-    while m > 1 and s1[1] % m != s2[1] % m:
-        m //= 2
-    return m, s1[1] % m
-
-
-_UNKNOWN = (1, 0)
-
-
-# ----------------------------------------------------------------------------------------------
-# Code generation
-
-class _Src:
-    def __init__(self):
-        self.lines = []
-
-    def __call__(self, indent, line):
-        self.lines.append("    " * indent + line)
-
-    def text(self):
-        return "\n".join(self.lines) + "\n"
-
-
-def _ename(f):
-    return f.type if f.is_primitive else f.type.split("/")[-1]
-
-
-class _Emit:
-    """What the encoder and the decoder generators share: temporaries, the traced variant's field
-    markers and try/except frame, the checks both emit, and where a primitive goes in a packed run."""
-
-    def __init__(self, src, trace):
-        self.src, self.trace, self.ind, self._n = src, trace, 1, 0
-
-    def tmp(self) -> str:
-        self._n += 1
-        return f"t{self._n}"
-
-    def open(self) -> None:
-        """The traced variant's frame: `w` names the field being processed."""
-        if self.trace:
-            self.src(1, "w = ''")
-            self.src(1, "try:")
-            self.ind = 2
-
-    def close(self) -> None:
-        """Every failure inside the frame becomes a _FieldError naming `w`."""
-        if self.trace:
-            for indent, line in ((1, "except _FieldError:"), (2, "raise"), (1, "except _Bad as e:"),
-                                 (2, "raise _FieldError(w + e.sub, e.msg) from None"),
-                                 (1, "except Exception as e:"),
-                                 (2, "raise _FieldError(_where(w, e), _describe(e)) from None")):
-                self.src(indent, line)
-
-    def marker(self, op, suffix: str = "") -> None:
-        if self.trace:
-            self.src(self.ind, f"w = {'.'.join(op.path)!r}{suffix}")
-
-    def item_marker(self, op, i: str, ind: int) -> None:
-        if self.trace:
-            self.src(ind, f"w = {'.'.join(op.path)!r} + '[%d]' % {i}")
-
-    def bound_check(self, n: str, op) -> None:
-        if op.bound is not None:
-            self.src(self.ind, f"if {n} > {op.bound}: raise _Bad('%d elements exceed the bound {op.bound}' % {n})")
-
-    def element(self, ind: int, call: str) -> None:
-        """A nested message's generated function; traced, its failure is named under this element."""
-        if self.trace:
-            self.src(ind, "try:")
-            self.src(ind + 1, call)
-            self.src(ind, "except _FieldError as e:")
-            self.src(ind + 1, "raise _FieldError(w + '.' + e.path if e.path else w, e.msg) from None")
-        else:
-            self.src(ind, call)
-
-    def prim_slot(self, state, op, flush, pad) -> tuple:
-        """(static pad, new state) of a primitive joining the packed run; a run-time pad (or the
-        traced variant, one field per run) closes the run first."""
-        p, st = _align(state, op.size)
-        if p is None or self.trace:
-            flush()
-            if p is None:
-                pad(None, op.size)
-                p = 0
-        return p, _adv(st, op.size)
-
-
-def _gen_encode(src, fn, type_name, ops, entry, trace, root, elem_fns):
-    """Emit an encoder. root: `fn(m) -> bytearray`; element: `fn(b, m)` appending to b."""
-    if root:
-        src(0, f"def {fn}(m):")
-        src(1, "b = bytearray(_HDR)")
-    else:
-        src(0, f"def {fn}(b, m):")
-    em = _Emit(src, trace)
-    em.open()
-    ind, tmp, marker = em.ind, em.tmp, em.marker
-    objs = {(): "m"}
-
-    def obj(path):
-        if path not in objs:
-            parent = obj(path[:-1])
-            name = f"o{len(objs)}"
-            if trace:                      # a missing attribute here is the parent's fault
-                src(ind, f"w = {'.'.join(path[:-1])!r}")
-            src(ind, f"{name} = {parent}.{path[-1]}")
-            objs[path] = name
-        return objs[path]
-
-    def expr(op):
-        return f"{obj(op.path[:-1])}.{op.path[-1]}"
-
-    run = []                                   # pending [(pad, code, arg expression)]
-
-    def flush():
-        if run:
-            fmt = "<" + "".join("x" * pad + code for pad, code, _ in run)
-            name = f"_S{len(ns_structs)}"
-            ns_structs[name] = struct.Struct(fmt).pack
-            src(ind, f"b += {name}({', '.join(a for _, _, a in run)})")
-            run.clear()
-
-    ns_structs = src.structs
-
-    def pad(p, a, i=ind):
-        if p is None:
-            src(i, f"b += _P{a}[len(b) & {a - 1}]")
-        elif p:
-            src(i, f"b += _Z[{p}]")
-
-    state = entry
-    for op in ops:
-        f, tname = op.f, _ename(op.f)
-        if op.kind == "prim":
-            p, state = em.prim_slot(state, op, flush, pad)
-            e = expr(op)                       # parent fetches first: they set their own marker
-            marker(op)
-            if f.type == "byte":
-                e = f"_cbyte({e})"
-            if trace:
-                e = f"_t_scalar({e}, {op.code!r}, {tname!r})"
-            elif f.type == "bool":
-                e = f"_cb({e})"
-            run.append((p, op.code, e))
-            if trace:
-                flush()
-            continue
-        flush()
-        e = expr(op)
-        marker(op)
-        v = tmp()
-        src(ind, f"{v} = {e}")
-        if op.kind == "str":
-            p, state = _align(state, 4)
-            if trace:
-                src(ind, f"{v} = _string({v})")
-            else:
-                src(ind, f"{v} = {v}.encode()")
-                src(ind, f"if 0 in {v}: raise _Bad('strings may not contain NUL')")
-            pad(p, 4)
-            src(ind, f"b += _U32(len({v}) + 1)")
-            src(ind, f"b += {v}")
-            src(ind, "b += b'\\x00'")
-            state = _UNKNOWN
-        elif op.kind in ("pseq", "parr"):
-            n, x = tmp(), tmp()
-            if trace:
-                src(ind, f"_t_seq({v}, {op.code!r}, {tname!r}, {op.n!r}, {op.bound!r})")
-            if op.code == "?":
-                src(ind, f"{n}, {x} = _seq_bytes({v}, '?')")
-            else:
-                dt = f"_DT_{op.code}"
-                src(ind, f"if {v}.__class__ is _ndarray and {v}.dtype is {dt} and {v}.ndim == 1:")
-                src(ind + 1, f"{n} = len({v}); {x} = {v}.tobytes()")
-                src(ind, f"elif {v}.__class__ is list:")
-                src(ind + 1, f"{n} = len({v}); {x} = _PACK_{op.code}[{n}](*{v})")
-                src(ind, "else:")
-                src(ind + 1, f"{n}, {x} = _seq_bytes({v}, {op.code!r})")
-            if op.kind == "parr":
-                src(ind, f"if {n} != {op.n}: raise _Bad('expected exactly {op.n} elements, got %d' % {n})")
-                p, st = _align(state, op.size) if op.n else (0, state)
-                pad(p, op.size)
-                src(ind, f"b += {x}")
-                state = _adv(st, op.size * op.n)
-            else:
-                em.bound_check(n, op)
-                p, state = _align(state, 4)
-                pad(p, 4)
-                src(ind, f"b += _U32({n})")
-                state = _adv(state, 4)
-                if op.size > 1:
-                    src(ind, f"if {n}:")
-                    p, st = _align(state, op.size)
-                    pad(p, op.size, ind + 1)
-                    src(ind + 1, f"b += {x}")
-                    state = _join(state, (min(st[0], op.size), 0))
-                else:
-                    src(ind, f"b += {x}")
-                    state = _UNKNOWN
-        elif op.kind == "u8arr":
-            x = tmp()
-            if trace:
-                src(ind, f"_t_seq({v}, 'B', {tname!r}, {op.n}, None)")
-            src(ind, f"{x} = {v} if {v}.__class__ is bytes else _u8_bytes({v})")
-            src(ind, f"if len({x}) != {op.n}: raise _Bad('expected exactly {op.n} bytes, got %d' % len({x}))")
-            src(ind, f"b += {x}")
-            state = _adv(state, op.n)
-        else:                                               # strings / messages, repeated
-            is_str = op.kind in ("sseq", "sarr")
-            what = "str" if is_str else op.f.type
-            src(ind, f"_t_items({v}, {what!r})" if trace else
-                f"if {v}.__class__ is str or isinstance({v}, (bytes, bytearray, _Mapping)): "
-                f"raise _Bad('expected a sequence, got %s' % type({v}).__name__)")
-            n = tmp()
-            src(ind, f"{n} = len({v})")
-            if op.kind in ("sarr", "marr"):
-                src(ind, f"if {n} != {op.n}: raise _Bad('expected exactly {op.n} elements, got %d' % {n})")
-            else:
-                em.bound_check(n, op)
-                p, state = _align(state, 4)
-                pad(p, 4)
-                src(ind, f"b += _U32({n})")
-            i, x = tmp(), tmp()
-            src(ind, f"for {i}, {x} in enumerate({v}):")
-            em.item_marker(op, i, ind + 1)
-            if is_str:
-                if trace:
-                    src(ind + 1, f"{x} = _string({x})")
-                else:
-                    src(ind + 1, f"{x} = {x}.encode()")
-                    src(ind + 1, f"if 0 in {x}: raise _Bad('strings may not contain NUL')")
-                src(ind + 1, "b += _P4[len(b) & 3]")
-                src(ind + 1, f"b += _U32(len({x}) + 1)")
-                src(ind + 1, f"b += {x}")
-                src(ind + 1, "b += b'\\x00'")
-            else:
-                em.element(ind + 1, f"{elem_fns(op.f.type)}(b, {x})")
-            state = _UNKNOWN
-    flush()
-    em.close()
-    if root:
-        src(1, "return b")
-    src(0, "")
-
-
-def _gen_decode(src, fn, type_name, ops, structs, entry, trace, root, elem_fns, endian):
-    """Emit a decoder. root: `fn(d) -> msg` (d: bytes incl. the header, L/p set here);
-    element: `fn(d, p, L) -> (msg, p)`."""
-    E = endian
-    if root:
-        src(0, f"def {fn}(d):")
-        src(1, "L = len(d)")
-        src(1, "p = 4")
-    else:
-        src(0, f"def {fn}(d, p, L):")
-    em = _Emit(src, trace)
-    em.open()
-    ind, tmp, marker = em.ind, em.tmp, em.marker
-    var = {}
-    run = []                                 # pending [(pad, code, var)]
-
-    def flush():
-        if run:
-            fmt = E + "".join("x" * pad + code for pad, code, _ in run)
-            name = f"_S{len(src.structs)}"
-            src.structs[name] = struct.Struct(fmt).unpack_from
-            names = ", ".join(v for _, _, v in run)
-            src(ind, f"{names}, = {name}(d, p)")
-            src(ind, f"p += {struct.calcsize(fmt)}")
-            run.clear()
-
-    def pad(p, a, i=ind):
-        if p is None:
-            src(i, {2: "p += p & 1", 4: "p += -p & 3", 8: "p += (4 - p) & 7"}[a])
-        elif p:
-            src(i, f"p += {p}")
-
-    def u32(into):
-        src(ind, f"{into}, = _U32F{E == '>' and 'B' or 'L'}(d, p)")
-        src(ind, "p += 4")
-
-    conv = ".copy()" if (E == "<") == _LITTLE else ".astype(_DTN_{})"
-    state = entry
-    for op in ops:
-        v = f"v{len(var)}"
-        var[op.path] = v
-        if op.kind == "prim":
-            p, state = em.prim_slot(state, op, flush, pad)
-            marker(op)
-            run.append((p, op.code, v))
-            if trace:
-                flush()
-            continue
-        flush()
-        marker(op)
-        if op.kind == "str":
-            p, state = _align(state, 4)
-            pad(p, 4)
-            n, e = tmp(), tmp()
-            u32(n)
-            src(ind, f"{e} = p + {n}")
-            src(ind, f"if {n} == 0 or {e} > L: raise _Bad('bad string length %d' % {n})")
-            src(ind, f"if d[{e} - 1]: raise _Bad('string not NUL-terminated')")
-            src(ind, f"{v} = d[p:{e} - 1]")
-            src(ind, f"if 0 in {v}: raise _Bad('string contains NUL')")
-            src(ind, f"{v} = {v}.decode()")
-            src(ind, f"p = {e}")
-            state = _UNKNOWN
-        elif op.kind in ("pseq", "parr"):
-            dt, c = f"_DT{E == '>' and 'B' or 'L'}_{op.code}", op.code
-            if c == "?":
-                dt, fix = "_DT_u1", " != 0"
-            else:
-                fix = conv.format(c)
-            if op.kind == "parr":
-                p, st = _align(state, op.size) if op.n else (0, state)
-                pad(p, op.size)
-                e = tmp()
-                src(ind, f"{e} = p + {op.size * op.n}")
-                src(ind, f"if {e} > L: raise _Bad('truncated data: {op.n} elements need {op.size * op.n} "
-                         f"bytes at offset %d, have %d' % (p, L))")
-                src(ind, f"{v} = _frombuffer(d, {dt}, {op.n}, p){fix}")
-                src(ind, f"p = {e}")
-                state = _adv(st, op.size * op.n)
-            else:
-                p, state = _align(state, 4)
-                pad(p, 4)
-                n = tmp()
-                u32(n)
-                state = _adv(state, 4)
-                em.bound_check(n, op)
-                src(ind, f"if {n}:")
-                p, st = _align(state, op.size)
-                pad(p, op.size, ind + 1)
-                e = tmp()
-                src(ind + 1, f"{e} = p + {n} * {op.size}")
-                src(ind + 1, f"if {e} > L: raise _Bad('truncated data: %d elements need %d bytes at offset %d, "
-                             f"have %d' % ({n}, {n} * {op.size}, p, L))")
-                src(ind + 1, f"{v} = _frombuffer(d, {dt}, {n}, p){fix}")
-                src(ind + 1, f"p = {e}")
-                src(ind, "else:")
-                src(ind + 1, f"{v} = _empty(0, _DTN_{c if c != '?' else 'b1'})")
-                state = _join(state, (min(st[0], op.size), 0)) if op.size > 1 else _UNKNOWN
-        elif op.kind == "u8arr":
-            e = tmp()
-            src(ind, f"{e} = p + {op.n}")
-            src(ind, f"if {e} > L: raise _Bad('truncated data: need {op.n} bytes at offset %d, have %d' % (p, L))")
-            src(ind, f"{v} = d[p:{e}]")
-            src(ind, f"p = {e}")
-            state = _adv(state, op.n)
-        else:
-            is_str = op.kind in ("sseq", "sarr")
-            n = tmp()
-            minsize = 5 if is_str else max(1, _min_size(op.f.type))
-            if op.kind in ("sseq", "mseq"):
-                p, state = _align(state, 4)
-                pad(p, 4)
-                u32(n)
-                em.bound_check(n, op)
-                src(ind, f"if {n} * {minsize} > L - p: raise _Bad('count %d does not fit in the %d bytes left' % ({n}, L - p))")
-            else:
-                src(ind, f"{n} = {op.n}")
-            src(ind, f"{v} = []")
-            i = tmp()
-            src(ind, f"for {i} in range({n}):")
-            em.item_marker(op, i, ind + 1)
-            if is_str:
-                k, e, s = tmp(), tmp(), tmp()
-                src(ind + 1, "p += -p & 3")
-                src(ind + 1, f"{k}, = _U32F{E == '>' and 'B' or 'L'}(d, p)")
-                src(ind + 1, "p += 4")
-                src(ind + 1, f"{e} = p + {k}")
-                src(ind + 1, f"if {k} == 0 or {e} > L: raise _Bad('bad string length %d' % {k})")
-                src(ind + 1, f"if d[{e} - 1]: raise _Bad('string not NUL-terminated')")
-                src(ind + 1, f"{s} = d[p:{e} - 1]")
-                src(ind + 1, f"if 0 in {s}: raise _Bad('string contains NUL')")
-                src(ind + 1, f"{v}.append({s}.decode())")
-                src(ind + 1, f"p = {e}")
-            else:
-                x = tmp()
-                em.element(ind + 1, f"{x}, p = {elem_fns(op.f.type)}(d, p, L)")
-                src(ind + 1, f"{v}.append({x})")
-            state = _UNKNOWN
-    flush()
-    # build the objects, children first
-    for path, t, members in structs:
-        o = f"m{len(var)}"
-        src.classes.setdefault(t, f"_C{len(src.classes)}")
-        src(ind, f"{o} = _new({src.classes[t]})")
-        for name, p in members:
-            src(ind, f"{o}.{name} = {var[p]}")
-        var[path] = o
-    em.close()
-    src(1, f"return {var[()]}" if root else f"return {var[()]}, p")
-    src(0, "")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -867,28 +385,8 @@ class Codec:
 
     # -- generation
     def _compile(self, what, fast, endian="<"):
-        src = _Src()
-        src.structs, src.classes = {}, {}
-        done, pending = {}, []
-
-        def elem_fns(t):                  # element function of a nested type, generated once
-            if t not in done:
-                done[t] = f"_{what}_{len(done)}"
-                pending.append(t)
-            return done[t]
-
-        ops, structs = _layout(self.type_name)
-        if what == "enc":
-            _gen_encode(src, "_root", self.type_name, ops, (8, 0), not fast, True, elem_fns)
-        else:
-            _gen_decode(src, "_root", self.type_name, ops, structs, (8, 0), not fast, True, elem_fns, endian)
-        while pending:
-            t = pending.pop()
-            ops, structs = _layout(t, (self.type_name,))
-            if what == "enc":
-                _gen_encode(src, done[t], t, ops, _UNKNOWN, not fast, False, elem_fns)
-            else:
-                _gen_decode(src, done[t], t, ops, structs, _UNKNOWN, not fast, False, elem_fns, endian)
+        """(the `_root` function, its source) of the encoder ("enc") or decoder ("dec")."""
+        src = generate_source(self.type_name, what, not fast, endian)
         ns = dict(_NS)
         ns.update(src.structs)
         for t, name in src.classes.items():
@@ -987,7 +485,7 @@ _NS = {
     "_U32FL": struct.Struct("<I").unpack_from, "_U32FB": struct.Struct(">I").unpack_from,
     "_DT_u1": np.dtype(np.uint8), "_DTN_b1": np.dtype(np.bool_),
 }
-for _c in _SIZE:
+for _c in CODE_SIZES:
     if _c != "?":
         _NS[f"_DT_{_c}"] = _DT[_c]
         _NS[f"_DTL_{_c}"] = np.dtype("<" + _c)
