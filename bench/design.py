@@ -128,7 +128,7 @@ def run_ours(config: Path, agents, kinds) -> dict:
     return res
 
 
-def main(argv=None) -> int:
+def _parse_args(argv):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("config", nargs="?", default=str(ROOT / "design" / "paper.yaml"))
     ap.add_argument("--only", choices=["leader", "follower"], action="append", help="agent types")
@@ -140,22 +140,10 @@ def main(argv=None) -> int:
     ap.add_argument("--skip-naive", action="store_true")
     ap.add_argument("--json", help="write all figures to this file")
     ap.add_argument("--case", help=argparse.SUPPRESS)            # internal: path:kind:method:nv
-    args = ap.parse_args(argv)
+    return ap.parse_args(argv)
 
-    if args.case:
-        path, kind, method, nv = args.case.rsplit(":", 3)
-        print("RESULT " + json.dumps(solve_case(path, kind, method, int(nv)), default=float), flush=True)
-        return 0
 
-    import numpy as np
-
-    agents = args.only or ["leader", "follower"]
-    kinds = tuple(args.kinds or ("hinf", "h2"))
-    print(f"# design benchmark: {args.config}; {os.cpu_count()} cpus, load {os.getloadavg()[0]:.2f}", flush=True)
-    t0 = time.perf_counter()
-    ours = run_ours(Path(args.config), agents, kinds)
-    ours_total = time.perf_counter() - t0
-    cp, n_init, add = ours.pop("_cp")
+def _print_ours(ours: dict, ours_total: float, agents, kinds) -> None:
     print(f"\n## ours (the pipeline, in one process): whole design {ours_total:.1f} s "
           f"(target <= 30 s: {'met' if ours_total <= 30 else 'NOT met'})")
     for agent in agents:
@@ -170,8 +158,12 @@ def main(argv=None) -> int:
                   f"{k['min_eig_W']:.3e}  vertices imposed {k['imposed']}/{r['L']}"
                   + (f"  V(e0) <= {k['lam']:.4g}" if kind == "h2" else ""))
         print(f"{'':8s} total {r['total_s']:.2f} s")
-    if args.skip_naive:
-        return 0
+
+
+def _side_by_side(ours: dict, agents, kinds, cp, n_init, add, args) -> tuple:
+    """Each design's LMIs solved the naive way (and, on a vertex subset, ours again), printed as they
+    finish; returns (results, naive seconds, ours seconds, whether the naive sum is a lower bound)."""
+    import numpy as np
 
     results = {}
     print("\n## LMI solves side by side (same vertices; wall time incl. cvxpy compile / KKT set-up)", flush=True)
@@ -206,6 +198,28 @@ def main(argv=None) -> int:
                       f"{'>' if lower else ' '}{_fmt(n_s, '{:7.2f}')} s (max eig {_fmt(nb.get('max_eig'), '{:+.2e}')}, "
                       f"peak {_fmt(nb.get('peak_rss_mb'), '{:.0f}')} MB, {status})  speed-up "
                       f"{'>' if lower else ''}{_fmt(ratio, '{:.1f}')}x", flush=True)
+    return results, naive_sum, ours_sum, naive_lower
+
+
+def main(argv=None) -> int:
+    args = _parse_args(argv)
+    if args.case:
+        path, kind, method, nv = args.case.rsplit(":", 3)
+        print("RESULT " + json.dumps(solve_case(path, kind, method, int(nv)), default=float), flush=True)
+        return 0
+
+    agents = args.only or ["leader", "follower"]
+    kinds = tuple(args.kinds or ("hinf", "h2"))
+    print(f"# design benchmark: {args.config}; {os.cpu_count()} cpus, load {os.getloadavg()[0]:.2f}", flush=True)
+    t0 = time.perf_counter()
+    ours = run_ours(Path(args.config), agents, kinds)
+    ours_total = time.perf_counter() - t0
+    cp, n_init, add = ours.pop("_cp")
+    _print_ours(ours, ours_total, agents, kinds)
+    if args.skip_naive:
+        return 0
+
+    results, naive_sum, ours_sum, naive_lower = _side_by_side(ours, agents, kinds, cp, n_init, add, args)
     pre = sum(ours[a]["total_s"] - sum(ours[a][k]["lmi_s"] for k in kinds) for a in agents)
     if not any(results[(a, k, "nv")] for a in agents for k in kinds):
         whole_naive = pre + naive_sum
@@ -218,7 +232,7 @@ def main(argv=None) -> int:
     if args.json:
         out = {"ours_total_s": ours_total,
                "ours": {a: {k: v for k, v in ours[a].items() if k != "arrays"} for a in agents},
-               "lmi": [dict(agent=a, kind=k, **results[(a, k, "naive")]) for a in agents for k in kinds]}
+               "lmi": [{**results[(a, k, "naive")], "agent": a, "kind": k} for a in agents for k in kinds]}
         with open(args.json, "w") as fh:
             json.dump(out, fh, indent=1, default=str)
     return 0

@@ -1,5 +1,15 @@
 r"""LMI synthesis of the PDC gains: robust H-inf (Theorem 3, (76)) and H2 (Remark 5, (78)-(80)).
 
+This module holds the drivers (:func:`synthesize_hinf`, :func:`synthesize_h2`,
+:func:`min_feasible_rho`: working sets, escalation ladder, cutting planes) and re-exports the public
+names of the modules that hold the pieces:
+
+    lmi_results     LMIResult, Certificate, RhoSearch, InfeasibleDesign
+    lmi_blocks      data preparation, the (76)/(78) blocks with numpy, the certificate
+    lmi_cvxpy       the cvxpy route ("SCS", "CLARABEL", "CVXOPT"; "full" or "reduced")
+    lmi_structured  the structured interior point ("CVXOPT_KKT"; "reduced")
+    lmi_synthetic   example_vertex_set, synthetic vertex sets for tests and benchmarks
+
 Model (70) and law (69)
 -----------------------
 ``de/dt = sum_k h_k [A_k e + g u + D_k v + Am_k x_other]`` with ``u = sum_k h_k K_k e``.  The input
@@ -28,19 +38,17 @@ The only Y_k-dependent part is ``g Y_k + Y_k^T g^T + Y_k^T Rt Y_k``.  Completing
 
 and the first term is PSD and vanishes exactly at ``Y = -Rt^{-1} g^T``.  So for *every* W and
 every vertex, ``Y* = -Rt^{-1} g^T`` minimises the left-hand side of (77) in the Loewner order: if
-any ``(W, Y_k)`` satisfies (77), then ``(W, Y*)`` does too (with at least as much margin in the
-Schur form).  Because g is vertex independent, Y* is the same at all vertices.  (77) is therefore
-equivalent to LMIs in W alone::
+any ``(W, Y_k)`` satisfies (77), then ``(W, Y*)`` does too.  Because g is vertex independent, Y* is
+the same at all vertices.  (77) is therefore equivalent to LMIs in W alone::
 
     [[A_k W + W A_k^T - g Rt^{-1} g^T + 2I + S_k,  W C^T],
      [C W,                                        -I   ]]  < 0,   C^T C = Qt + dF^T dF,
 
-(``C`` is one eigen-factor of ``Qt + dF^T dF``, at most n rows; stacking ``[C_q; dF]`` is
-equivalent) and the PDC gains ``K_k = Y* W^{-1} = -Rt^{-1} g^T P`` coincide at every vertex: the
-design is a common (LQR-like) gain.  Follower sizes (n = 36, m = 12, L = 160): 666 variables instead
-of 666 + 160 * 432 = 69 786, blocks of order n + rows(C) <= 2n = 72 instead of
-n + m + rank(Qt) + rows(dF) (108 here, 120 with a square Qt^{1/2}).  With constant g the PDC closed
-loop is ``sum_k h_k (A_k + g K_k)`` (no cross terms), a convex combination of the vertex loops.
+(``C`` is one eigen-factor of ``Qt + dF^T dF``, at most n rows) and the PDC gains
+``K_k = Y* W^{-1} = -Rt^{-1} g^T P`` coincide at every vertex: the design is a common (LQR-like)
+gain.  Follower sizes (n = 36, m = 12, L = 160): 666 variables instead of 666 + 160 * 432, blocks
+of order n + rows(C) <= 2n = 72 instead of n + m + rank(Qt) + rows(dF).  With constant g the PDC
+closed loop is ``sum_k h_k (A_k + g K_k)``, a convex combination of the vertex loops.
 
 Margins.  Strictness is enforced as ``block <= -margin I`` and ``W >= margin I``.  The reduced LMI
 is written so that it is *exactly* the statement ``F_k(W, Y*) <= -m I`` of the full block: shifting
@@ -51,8 +59,7 @@ the Schur complement by m gives::
 
 (needs ``m < 1`` and ``m < 1 / lambda_max(Rt)``, else the -Rt^{-1} block of (76) itself cannot
 have margin m).  With a margin the exactly optimal Y would be ``-(Rt^{-1} - mI) g^T``; keeping
-``Y* = -Rt^{-1} g^T`` costs ``m^2 g (Rt^{-1} - m I)^{-1} g^T = O(m^2)`` in the shifted Schur form,
-which is negligible.
+``Y* = -Rt^{-1} g^T`` costs ``O(m^2)`` in the shifted Schur form, which is negligible.
 
 H2 (Remark 5) and the misprinted (80)
 -------------------------------------
@@ -66,42 +73,30 @@ unbounded below and never bounds V(e0) from above.  The correct epigraph of ``e0
 
 which is what :func:`synthesize_h2` implements (``lambda`` is a scalar: e0 is one vector).
 
-Solvers (measured on the shared 2-core machine, ``bench/design_lmi.py``, L = 160, rho = 6.5)
------------------------------------------------------------------------------------------------
+Solvers
+-------
 * ``"SCS"``, ``"CLARABEL"``, ``"CVXOPT"``: through cvxpy, for either formulation.  Clarabel's KKT
   system holds a dense (N(N+1)/2)^2 block per PSD cone and stock CVXOPT scales every column of G
-  per cone: on the *reduced* follower problem with only 2 vertices Clarabel took 17 s, stock CVXOPT
-  2.1 s (13 s with 10 vertices), SCS 1.0 s (10 vertices).
-* ``"CVXOPT_KKT"``: CVXOPT's primal-dual interior-point method (``cvxopt.solvers.conelp``) called
-  directly on the reduced problem with a matrix-free G and a structure-exploiting KKT solver: for
-  ``G_k(W) = U_k W E^T + E W U_k^T`` (``U_k = [A_k; C]``, ``E = [I; 0]``) and cone scalings Z_k the
-  Schur-complement matrix is ``2 T^T sum_k (P1_k (x) P2_k + P3_k (x) P3_k^T) T`` with
-  ``P1 = U^T Z U``, ``P2 = E^T Z E``, ``P3 = E^T Z U`` (n x n each; T maps the upper triangle of W
-  to vec W); the vertex sum is one GEMM.  Same iterates as stock CVXOPT (checked), interior points,
-  and a Farkas certificate when infeasible (used to name the vertex).  BLAS is run single-threaded
-  inside (see :class:`_BlasThreads`).
-* ``"auto"`` (default): ``"CVXOPT_KKT"`` for the reduced formulation, ``"SCS"`` for the full one
-  (the only stock solver whose memory fits the full follower problem).
+  per cone, so both slow down quickly with the number of vertices; SCS is the only stock solver
+  whose memory fits the full follower problem.
+* ``"CVXOPT_KKT"``: CVXOPT's interior point on the reduced problem with a matrix-free G and a
+  structure-exploiting KKT solver (:mod:`.lmi_structured`): the iterates of stock CVXOPT, interior
+  points, and a Farkas certificate when infeasible (used to name the vertex).
+* ``"auto"`` (default): ``"CVXOPT_KKT"`` for the reduced formulation, ``"SCS"`` for the full one.
 
-Benchmark (wall time, peak RSS, certified margin = -max block eigenvalue; margin asked 1e-3)::
+So the default is the reduced formulation with ``"CVXOPT_KKT"``; ``cutting_planes=True`` speeds up
+H-inf further.  For H2 the optimum lies on the margin of many vertices, so cutting planes gain
+little there.  Measured wall time, peak memory and certified margin of each route, side by side:
+``bench/design_lmi.py`` (synthetic vertex sets of the paper's sizes; ``--methods
+reduced-CLARABEL --methods reduced-CVXOPT`` adds the stock interior-point solvers) and
+``bench/design.py`` (the paper design).
 
-                         full (76)/(78) + SCS        reduced, CVXOPT_KKT     + cutting planes
-    leader   H-inf         9.7 s   302 MB  1.0e-3      1.6 s  107 MB 7e-3     0.13 s  69 MB (6 v.)
-    leader   H2          144   s   304 MB  9.8e-4      8.1 s  107 MB 1e-3     1.5 s   74 MB (28 v.)
-    follower H-inf        89   s  1846 MB  1.0e-3     10.2 s  342 MB 4e-2     1.5 s  149 MB (8 v.)
-    follower H2         > 1200 s (timeout)            54   s  340 MB 1e-3    47   s  209 MB (53 v.)
-
-So the default is the reduced formulation with ``"CVXOPT_KKT"``; use ``cutting_planes=True`` for
-H-inf (60-75x faster than full + SCS).  For H2 the optimum is on the margin of ~1/3 of the vertices,
-so cutting planes gain little (47 s vs 54 s).
-
-SCS's margin problem.  SCS returns points *on* the margin or outside it with status "optimal"
-(here: H2, eps 1e-4: max block eigenvalue +1.9e-3 with margin 1e-3 asked; eps 1e-5: the (80) Schur
-block violated).  A solver status is never trusted: every point is certified with numpy
-(``eigvalsh`` of the full (76)/(78) block from W and Y, ``lambda >= e0^T W^{-1} e0``), at
-``certify_margin`` (default margin / 2).  A failed SCS point is re-solved with a 4x larger internal
-margin and ``eps_abs = eps_rel = 1e-7``; if that fails too and ``fallback=True`` the reduced problem
-is solved with ``"CVXOPT_KKT"``.  Every attempt is recorded in ``LMIResult.attempts`` / ``notes``;
+Certification.  SCS can return points *on* the margin or outside it with status "optimal".  A
+solver status is never trusted: every point is certified with numpy (``eigvalsh`` of the full
+(76)/(78) block from W and Y, ``lambda >= e0^T W^{-1} e0``), at ``certify_margin`` (default
+margin / 2).  A failed SCS point is re-solved with a 4x larger internal margin and ``eps_abs =
+eps_rel = 1e-7``; if that fails too and ``fallback=True`` the reduced problem is solved with
+``"CVXOPT_KKT"``.  Every attempt is recorded in ``LMIResult.attempts`` / ``notes``;
 ``escalate=False`` turns the ladder off (then a failed certificate raises).
 
 Cutting planes (``cutting_planes=True``): solve with a few vertices (the hardest-looking one plus
@@ -113,15 +108,19 @@ Y for the given W).
 from __future__ import annotations
 
 import dataclasses
-import math
 import sys
 import time
-import warnings
 from typing import Callable, Sequence
 
 import numpy as np
-import scipy.linalg as sla
-import scipy.sparse as sp
+
+from .lmi_blocks import (_LAM_RTOL, _certify, _Data, _gains, _prepare, _raise_if_uncertified,
+                         check_certificate, h2_lmi_blocks, hinf_lmi_blocks, psd_factor,
+                         structured_Y)
+from .lmi_cvxpy import _solve_cvxpy
+from .lmi_results import Certificate, InfeasibleDesign, LMIResult, RhoSearch
+from .lmi_structured import _BlasThreads, _solve_structured
+from .lmi_synthetic import example_vertex_set
 
 __all__ = [
     "Certificate",
@@ -139,179 +138,13 @@ __all__ = [
     "synthesize_hinf",
 ]
 
-_LAM_RTOL = 1e-5   # accepted relative shortfall of the solver's lambda below e0^T W^-1 e0
 SOLVERS = ("auto", "SCS", "CLARABEL", "CVXOPT", "CVXOPT_KKT")
 _IPM = ("CLARABEL", "CVXOPT", "CVXOPT_KKT")
 
 
-class InfeasibleDesign(ValueError):
-    """The LMIs have no (certified) solution.  Attributes name what fails."""
-
-    def __init__(self, message: str, *, vertex: int | None = None, block: str | None = None,
-                 max_eig: float | None = None, rho: float | None = None, kind: str | None = None,
-                 min_feasible_rho: float | None = None, attempts: list | None = None):
-        super().__init__(message)
-        self.vertex = vertex
-        self.block = block
-        self.max_eig = max_eig
-        self.rho = rho
-        self.kind = kind
-        self.min_feasible_rho = min_feasible_rho
-        self.attempts = attempts or []
-
-
-@dataclasses.dataclass
-class Certificate:
-    """Numpy re-evaluation of a design (never the solver's own numbers)."""
-    block: str                     # "(76)" or "(78)"
-    max_eig: np.ndarray            # (L,) max eigenvalue of the full block at each vertex
-    min_eig_W: float               # min eigenvalue of W
-    lambda_: float | None = None   # H2: e0^T W^{-1} e0, the certified bound V(e0)
-
-    @property
-    def worst_vertex(self) -> int:
-        return int(np.argmax(self.max_eig))
-
-    @property
-    def max_block_eig(self) -> float:
-        return float(np.max(self.max_eig))
-
-    @property
-    def margin(self) -> float:
-        """Certified margin: min(-max block eigenvalue, min eigenvalue of W)."""
-        return float(min(-self.max_block_eig, self.min_eig_W))
-
-
-@dataclasses.dataclass
-class LMIResult:
-    W: np.ndarray                  # (n, n)
-    Y: np.ndarray                  # (L, m, n)
-    K: np.ndarray                  # (L, m, n), K_k = Y_k W^{-1}
-    rho: float | None
-    kind: str                      # "hinf" | "h2"
-    solver: str                    # solver that produced the accepted point
-    formulation: str               # "full" | "reduced"
-    status: str                    # solver status of the accepted point
-    solve_time_s: float            # total solver time (all rounds / attempts)
-    compile_time_s: float          # total cvxpy compile / problem set-up time
-    certificate: Certificate
-    lambda_: float | None = None   # H2: the solver's lambda (certificate.lambda_ is e0^T W^-1 e0)
-    e0: np.ndarray | None = None
-    margin: float = 1e-3           # margin requested from the solver
-    certify_margin: float = 5e-4   # margin the certificate was required to meet
-    vertices_used: list[int] = dataclasses.field(default_factory=list)
-    rounds: int = 1
-    attempts: list[dict] = dataclasses.field(default_factory=list)
-    notes: list[str] = dataclasses.field(default_factory=list)
-    wall_time_s: float = 0.0
-    lemma_rows: np.ndarray | None = None   # E of the 2 E E^T term (None: the paper's 2I)
-
-    @property
-    def P(self) -> np.ndarray:
-        """Lyapunov matrix P = W^{-1} of (71)."""
-        return np.linalg.inv(self.W)
-
-
-@dataclasses.dataclass
-class RhoSearch:
-    rho: float                     # smallest certified-feasible rho found
-    result: LMIResult              # design at rho
-    rho_infeasible: float | None   # largest rho found infeasible (None: lo itself was feasible)
-    history: list[tuple[float, bool]]
-
-
-# ----------------------------------------------------------------------------- small helpers
-def psd_factor(Q: np.ndarray, rtol: float = 1e-12) -> np.ndarray:
-    """C with C^T C = Q for a PSD (possibly singular) Q; eigen-factor, zero rows dropped."""
-    Q = np.asarray(Q, dtype=float)
-    Q = 0.5 * (Q + Q.T)
-    w, V = np.linalg.eigh(Q)
-    scale = max(float(np.max(np.abs(w))) if w.size else 0.0, np.finfo(float).tiny)
-    if w.size and w.min() < -1e-9 * scale:
-        raise ValueError(f"matrix is not PSD (min eigenvalue {w.min():.3e})")
-    keep = w > rtol * scale
-    return (V[:, keep] * np.sqrt(w[keep])).T
-
-
-def structured_Y(g: np.ndarray, Rt: np.ndarray) -> np.ndarray:
-    """The optimal Y* = -Rt^{-1} g^T (the same at every vertex; see the module docstring)."""
-    return -np.linalg.solve(np.asarray(Rt, float), np.asarray(g, float).T)
-
-
-def _as_matrix(x, n: int, name: str) -> np.ndarray:
-    x = np.asarray(x, dtype=float)
-    if x.ndim == 0:
-        return float(x) * np.eye(n)
-    if x.ndim == 1:
-        if x.shape[0] != n:
-            raise ValueError(f"{name}: expected {n} diagonal entries, got {x.shape[0]}")
-        return np.diag(x)
-    return x
-
-
-class _BlasThreads:
-    """Limit every loaded OpenBLAS (numpy's, scipy's and cvxopt's are three separate copies) to
-    ``n`` threads inside the block, like threadpoolctl (not a dependency here) does.
-
-    The structured solver does many small dense operations (orders 36..1300); on a shared 2-core
-    machine multi-threaded OpenBLAS calls stall on busy cores: a 667 x 667 Cholesky measured 0.01 to
-    0.9 s with 2 threads and 3-5 ms with 1.  No-op where the libraries cannot be found.
-    """
-
-    _SET = ("openblas_set_num_threads", "scipy_openblas_set_num_threads64_",
-            "scipy_openblas_set_num_threads")
-    _GET = ("openblas_get_num_threads", "scipy_openblas_get_num_threads64_",
-            "scipy_openblas_get_num_threads")
-
-    def __init__(self, n: int | None):
-        self.n = n
-        self.saved = []
-
-    @staticmethod
-    def _libs():
-        import ctypes
-
-        out = []
-        try:
-            with open("/proc/self/maps") as fh:
-                paths = sorted({ln.split()[-1] for ln in fh if "openblas" in ln.lower()
-                                and ln.split()[-1].startswith("/")})
-        except OSError:
-            return out
-        for path in paths:
-            try:
-                lib = ctypes.CDLL(path, mode=ctypes.RTLD_LOCAL)
-            except OSError:
-                continue
-            st = next((getattr(lib, nm) for nm in _BlasThreads._SET if hasattr(lib, nm)), None)
-            gt = next((getattr(lib, nm) for nm in _BlasThreads._GET if hasattr(lib, nm)), None)
-            if st is not None and gt is not None:
-                gt.restype = ctypes.c_int
-                out.append((st, gt))
-        return out
-
-    def __enter__(self):
-        if self.n is None:
-            return self
-        try:
-            for st, gt in self._libs():
-                self.saved.append((st, int(gt())))
-                st(int(self.n))
-        except Exception:  # pragma: no cover - best effort only
-            pass
-        return self
-
-    def __exit__(self, *exc):
-        for st, old in self.saved:
-            try:
-                st(old)
-            except Exception:  # pragma: no cover
-                pass
-        self.saved = []
-        return False
-
-
 class _Progress:
+    """Progress messages ``[lmi <elapsed>s] msg``: to stderr (None), muted (False) or a callback."""
+
     def __init__(self, progress):
         self.t0 = time.perf_counter()
         if progress is False:
@@ -324,592 +157,6 @@ class _Progress:
     def __call__(self, msg: str) -> None:
         if self.fn is not None:
             self.fn(f"[lmi {time.perf_counter() - self.t0:7.2f}s] {msg}")
-
-
-@dataclasses.dataclass
-class _Data:
-    kind: str
-    A: np.ndarray        # (L, n, n)
-    g: np.ndarray        # (n, m)
-    const: np.ndarray    # (L, n, n)  2I + S_k/rho^2   (h2: 2I)
-    Cq: np.ndarray       # (q, n)     Qt factor
-    dF: np.ndarray       # (r, n)
-    Rt: np.ndarray       # (m, m)
-    Rti: np.ndarray      # (m, m)
-    C: np.ndarray        # (p, n)     factor of Qt + dF^T dF
-    rho: float | None
-    e0: np.ndarray | None
-
-    @property
-    def L(self) -> int:
-        return self.A.shape[0]
-
-    @property
-    def n(self) -> int:
-        return self.A.shape[1]
-
-    @property
-    def m(self) -> int:
-        return self.g.shape[1]
-
-    @property
-    def block_name(self) -> str:
-        return "(76)" if self.kind == "hinf" else "(78)"
-
-    def c0(self, margin: float) -> np.ndarray:
-        """Constant of the margin-exact reduced LMI (module docstring)."""
-        Ys = structured_Y(self.g, self.Rt)
-        M = self.Rti - margin * np.eye(self.m)
-        gY = self.g @ Ys
-        return gY + gY.T + Ys.T @ np.linalg.solve(M, Ys)
-
-    def max_margin(self) -> float:
-        return float(min(1.0, 1.0 / np.max(np.linalg.eigvalsh(self.Rt))))
-
-
-def _prepare(kind, A, D, Am, g, Qt, R, dF, deps, rho, e0=None, lemma_rows=None) -> _Data:
-    A = np.asarray(A, dtype=float)
-    if A.ndim == 2:
-        A = A[None]
-    if A.ndim != 3 or A.shape[1] != A.shape[2]:
-        raise ValueError(f"A must be (L, n, n), got {A.shape}")
-    L, n, _ = A.shape
-    g = np.asarray(g, dtype=float)
-    if g.ndim != 2 or g.shape[0] != n:
-        raise ValueError(f"g must be (n, m) = ({n}, m), got {g.shape}")
-    m = g.shape[1]
-    Qt = _as_matrix(Qt, n, "Qt")
-    R = _as_matrix(R, m, "R")
-    dF = _as_matrix(0.0 if dF is None else dF, n, "dF")
-    if dF.shape[1] != n or Qt.shape != (n, n) or R.shape != (m, m):
-        raise ValueError("shape mismatch in Qt (n, n), R (m, m) or dF (r, n)")
-    Rt = R + float(deps) ** 2 * np.eye(m)
-    if np.min(np.linalg.eigvalsh(0.5 * (Rt + Rt.T))) <= 0:
-        raise ValueError("Rt = R + deps^2 I must be positive definite")
-    Rti = np.linalg.inv(Rt)
-    Rti = 0.5 * (Rti + Rti.T)
-    if lemma_rows is None:
-        const = np.broadcast_to(2.0 * np.eye(n), (L, n, n)).copy()
-    else:   # Lemma 1 applied to E^T dV/de: 2I -> 2 E E^T (uncertainty matched to range(E), N18)
-        E = np.asarray(lemma_rows, dtype=float)
-        if E.ndim != 2 or E.shape[0] != n:
-            raise ValueError(f"lemma_rows must be (n, k) = ({n}, k), got {E.shape}")
-        const = np.broadcast_to(2.0 * E @ E.T, (L, n, n)).copy()
-    if kind == "hinf":
-        if rho is None or not rho > 0:
-            raise ValueError("rho must be > 0")
-        S = np.zeros((L, n, n))
-        for name, X in (("D", D), ("Am", Am)):
-            if X is None:
-                continue
-            X = np.asarray(X, dtype=float)
-            if X.ndim == 2:
-                X = np.broadcast_to(X, (L,) + X.shape)
-            if X.shape[0] != L or X.shape[1] != n:
-                raise ValueError(f"{name} must be (L, n, *) = ({L}, {n}, *), got {X.shape}")
-            S += X @ X.transpose(0, 2, 1)
-        const += S / float(rho) ** 2
-    Cq = psd_factor(Qt)
-    C = psd_factor(Qt + dF.T @ dF)
-    if e0 is not None:
-        e0 = np.asarray(e0, dtype=float).reshape(-1)
-        if e0.shape[0] != n:
-            raise ValueError(f"e0 must have {n} entries")
-    return _Data(kind, A, g, const, Cq, dF, Rt, Rti, C, None if kind == "h2" else float(rho), e0)
-
-
-# ----------------------------------------------------------------------------- numpy blocks
-def _full_blocks(d: _Data, W: np.ndarray, Y: np.ndarray, idx=None) -> np.ndarray:
-    """Full (76)/(78) blocks, (len(idx), N, N), evaluated with numpy."""
-    idx = np.arange(d.L) if idx is None else np.asarray(idx)
-    A = d.A[idx]
-    Y = np.asarray(Y, dtype=float)
-    if Y.ndim == 2:
-        Y = np.broadcast_to(Y, (len(idx),) + Y.shape)
-    else:
-        Y = Y[idx]
-    n, m = d.n, d.m
-    q, r = d.Cq.shape[0], d.dF.shape[0]
-    AW = A @ W
-    gY = d.g @ Y
-    Phi = AW + AW.transpose(0, 2, 1) + gY + gY.transpose(0, 2, 1) + d.const[idx]
-    N = n + m + q + r
-    F = np.zeros((len(idx), N, N))
-    F[:, :n, :n] = Phi
-    F[:, n:n + m, :n] = Y
-    F[:, :n, n:n + m] = Y.transpose(0, 2, 1)
-    F[:, n:n + m, n:n + m] = -d.Rti
-    CqW = d.Cq @ W
-    dFW = d.dF @ W
-    o = n + m
-    F[:, o:o + q, :n] = CqW
-    F[:, :n, o:o + q] = CqW.T
-    F[:, o:o + q, o:o + q] = -np.eye(q)
-    o += q
-    F[:, o:o + r, :n] = dFW
-    F[:, :n, o:o + r] = dFW.T
-    F[:, o:o + r, o:o + r] = -np.eye(r)
-    return F
-
-
-def _blocks_public(kind, W, Y, A_k, D_k, Am_k, g, Qt, Rt, dF, rho, lemma_rows=None):
-    A_k = np.asarray(A_k, dtype=float)
-    single = A_k.ndim == 2
-    Rt = np.atleast_2d(np.asarray(Rt, dtype=float))
-    m = np.asarray(g).shape[1]
-    # _prepare takes R and deps: pass R = Rt, deps = 0
-    d = _prepare(kind, A_k, D_k, Am_k, g, Qt, Rt if Rt.shape == (m, m) else Rt * np.eye(m),
-                 dF, 0.0, rho, lemma_rows=lemma_rows)
-    Y = np.asarray(Y, dtype=float)
-    F = _full_blocks(d, np.asarray(W, dtype=float), Y if (Y.ndim == 2 or not single) else Y[0])
-    return F[0] if single else F
-
-
-def hinf_lmi_blocks(W, Y, A_k, D_k, Am_k, g, Qt, Rt, dF, rho, lemma_rows=None) -> np.ndarray:
-    """The (76) block ``[[Phi_k, *, *, *], [Y_k, -Rt^{-1}, *, *], [Qt^{1/2} W, 0, -I, *],
-    [dF W, 0, 0, -I]]`` evaluated with numpy (``Phi_k`` includes ``(Am Am^T + D D^T)/rho^2``).
-
-    ``A_k`` (n, n) gives one block; (L, n, n) (with ``D_k``, ``Am_k`` stacked the same way and
-    ``Y`` (m, n) or (L, m, n)) gives the (L, N, N) stack.  ``Qt^{1/2}`` is the eigen-factor of
-    ``Qt`` with zero rows dropped (:func:`psd_factor`); ``N = n + m + rank(Qt) + rows(dF)``.
-    """
-    return _blocks_public("hinf", W, Y, A_k, D_k, Am_k, g, Qt, Rt, dF, rho, lemma_rows)
-
-
-def h2_lmi_blocks(W, Y, A_k, g, Qt, Rt, dF, lemma_rows=None) -> np.ndarray:
-    """The (78) block: (76) without the ``1/rho^2`` terms (see :func:`hinf_lmi_blocks`)."""
-    return _blocks_public("h2", W, Y, A_k, None, None, g, Qt, Rt, dF, None, lemma_rows)
-
-
-def _certify(d: _Data, W: np.ndarray, Y: np.ndarray) -> Certificate:
-    F = _full_blocks(d, W, Y)
-    max_eig = np.linalg.eigvalsh(F)[:, -1]
-    minW = float(np.linalg.eigvalsh(0.5 * (W + W.T))[0])
-    lam = None
-    if d.e0 is not None:
-        lam = float(d.e0 @ np.linalg.solve(W, d.e0)) if minW > 0 else math.inf
-    return Certificate(d.block_name, max_eig, minW, lam)
-
-
-def _gains(W: np.ndarray, Y: np.ndarray) -> np.ndarray:
-    # K_k = Y_k W^{-1}  (W symmetric)
-    return np.linalg.solve(W, Y.transpose(0, 2, 1)).transpose(0, 2, 1)
-
-
-def check_certificate(result: LMIResult, A, D, Am, g, Qt, R, dF, deps, rho=None,
-                      required_margin: float | None = None, e0=None) -> Certificate:
-    """Re-evaluate a design with numpy ``eigvalsh``; raise :class:`InfeasibleDesign` unless every
-    vertex block has max eigenvalue < -required_margin and W has min eigenvalue > required_margin
-    (and, for H2, the solver's lambda >= e0^T W^{-1} e0).  ``D``, ``Am``, ``rho`` are ignored for
-    H2 results.  Default ``required_margin``: ``result.certify_margin``.  Returns the certificate.
-    """
-    kind = result.kind
-    rho = result.rho if rho is None else rho
-    e0 = result.e0 if e0 is None else e0
-    req = result.certify_margin if required_margin is None else float(required_margin)
-    d = _prepare(kind, A, D if kind == "hinf" else None, Am if kind == "hinf" else None, g, Qt,
-                 R, dF, deps, rho, e0, lemma_rows=getattr(result, "lemma_rows", None))
-    W = np.asarray(result.W, dtype=float)
-    if W.shape != (d.n, d.n):
-        raise ValueError(f"W has shape {W.shape}, expected {(d.n, d.n)}")
-    if not np.allclose(W, W.T, rtol=0, atol=1e-9 * max(1.0, np.abs(W).max())):
-        raise InfeasibleDesign("W is not symmetric", block="W", kind=kind, rho=rho)
-    W = 0.5 * (W + W.T)
-    cert = _certify(d, W, result.Y)
-    _raise_if_uncertified(d, cert, req, result.lambda_)
-    return cert
-
-
-def _raise_if_uncertified(d: _Data, cert: Certificate, req: float, lam_solver=None,
-                          extra: str = "", attempts=None) -> None:
-    rho_s = f" at rho={d.rho:g}" if d.rho is not None else ""
-    if not cert.min_eig_W > 0:
-        raise InfeasibleDesign(
-            f"W not positive definite: min eigenvalue {cert.min_eig_W:+.3e}{extra}", block="W",
-            max_eig=-cert.min_eig_W, rho=d.rho, kind=d.kind, attempts=attempts)
-    k = cert.worst_vertex
-    if not cert.max_eig[k] < -req:
-        nbad = int(np.sum(~(cert.max_eig < -req)))
-        raise InfeasibleDesign(
-            f"vertex {k}: max eigenvalue of the {d.block_name} block is {cert.max_eig[k]:+.2e} "
-            f"(must be < {-req:.1e}){rho_s}; {nbad} of {d.L} vertices fail{extra}",
-            vertex=k, block=d.block_name, max_eig=float(cert.max_eig[k]), rho=d.rho, kind=d.kind,
-            attempts=attempts)
-    if not cert.min_eig_W > req:
-        raise InfeasibleDesign(
-            f"W >= margin I fails: min eigenvalue of W {cert.min_eig_W:+.3e} (must be > "
-            f"{req:.1e}){extra}", block="W", max_eig=-cert.min_eig_W, rho=d.rho, kind=d.kind,
-            attempts=attempts)
-    if lam_solver is not None and cert.lambda_ is not None:
-        if lam_solver < cert.lambda_ * (1 - _LAM_RTOL) - 1e-12:
-            raise InfeasibleDesign(
-                f"(80) Schur block [[lambda, e0^T], [e0, W]] is not PSD: lambda = {lam_solver:.6e} "
-                f"< e0^T W^-1 e0 = {cert.lambda_:.6e}{extra}", block="(80)", kind=d.kind,
-                attempts=attempts)
-
-
-# ----------------------------------------------------------------------------- cvxpy models
-def _cvxpy_model(d: _Data, idx, formulation: str, m_int: float):
-    import cvxpy as cp
-
-    n, m = d.n, d.m
-    W = cp.Variable((n, n), symmetric=True, name="W")
-    cons = [W >> max(m_int, getattr(d, "w_min", 0.0)) * np.eye(n)]   # gain bound (N21)
-    blocks = []
-    Ys = []
-    if formulation == "reduced":
-        C = d.C
-        p = C.shape[0]
-        c0 = d.c0(m_int)
-        CW = C @ W if p else None
-        for k in idx:
-            X = d.A[k] @ W + W @ d.A[k].T + (d.const[k] + c0)
-            if p:
-                B = cp.bmat([[X, CW.T], [CW, -np.eye(p)]])
-            else:
-                B = X
-            blocks.append(B << -m_int * np.eye(n + p))
-    elif formulation == "full":
-        q, r = d.Cq.shape[0], d.dF.shape[0]
-        CqW = d.Cq @ W if q else None
-        dFW = d.dF @ W if r else None
-        for k in idx:
-            Yk = cp.Variable((m, n), name=f"Y{k}")
-            Ys.append(Yk)
-            gY = d.g @ Yk
-            Phi = d.A[k] @ W + W @ d.A[k].T + gY + gY.T + d.const[k]
-            # lower-triangular blocks (i, j), i >= j; the rest is zero / mirrored
-            low = {(0, 0): Phi, (1, 0): Yk, (1, 1): -d.Rti}
-            sizes = [n, m]
-            for Mj, sz in ((CqW, q), (dFW, r)):
-                if sz:
-                    i = len(sizes)
-                    sizes.append(sz)
-                    low[(i, 0)] = Mj
-                    low[(i, i)] = -np.eye(sz)
-            rows = []
-            for i, si in enumerate(sizes):
-                row = []
-                for j, sj in enumerate(sizes):
-                    if (i, j) in low:
-                        row.append(low[(i, j)])
-                    elif (j, i) in low:
-                        row.append(low[(j, i)].T)
-                    else:
-                        row.append(np.zeros((si, sj)))
-                rows.append(row)
-            B = cp.bmat(rows)
-            N = n + m + q + r
-            blocks.append(B << -m_int * np.eye(N))
-    else:
-        raise ValueError(f"formulation must be 'reduced' or 'full', got {formulation!r}")
-    cons += blocks
-    lam = None
-    if d.kind == "h2":
-        lam = cp.Variable(name="lambda")
-        e0 = d.e0
-        cons.append(cp.bmat([[cp.reshape(lam, (1, 1), order="F"), e0[None, :]],
-                             [e0[:, None], W]]) >> 0)
-        obj = cp.Minimize(lam)
-    else:
-        obj = cp.Minimize(0)
-    return cp.Problem(obj, cons), W, Ys, lam, blocks
-
-
-_SCS_DEFAULTS = dict(eps_abs=1e-5, eps_rel=1e-5, max_iters=20000)
-
-
-def _solve_cvxpy(d, idx, formulation, solver, m_int, solver_opts, verbose, prog):
-    import cvxpy as cp
-
-    t0 = time.perf_counter()
-    prob, W, Ys, lam, blocks = _cvxpy_model(d, idx, formulation, m_int)
-    t_build = time.perf_counter() - t0
-    if solver_opts is None:     # our defaults; pass {} for plain cvxpy/solver defaults
-        opts = dict(_SCS_DEFAULTS) if solver == "SCS" else {}
-        opts["canon_backend"] = "SCIPY"
-    else:
-        opts = dict(solver_opts)
-    prog(f"cvxpy {formulation} {d.kind}: {len(idx)} vertices, n={d.n}; solving with {solver} "
-         f"(internal margin {m_int:.1e}, options {opts})")
-    t1 = time.perf_counter()
-    status = "solver_error"
-    err = None
-    try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            prob.solve(solver=solver, verbose=verbose, **opts)
-        status = prob.status
-        if caught:
-            err = "; ".join(str(w.message) for w in caught)
-    except cp.error.SolverError as e:  # noqa: PERF203
-        err = str(e)
-    wall = time.perf_counter() - t1
-    comp = (prob.compilation_time or 0.0) + t_build
-    st = prob.solver_stats
-    solve_t = st.solve_time if (st is not None and st.solve_time is not None) else \
-        max(wall - (prob.compilation_time or 0.0), 0.0)
-    out = dict(status=status, W=None, Y=None, lam=None, weights=None, compile_time=comp,
-               solve_time=solve_t, wall=wall + t_build, error=err)
-    if W.value is not None:
-        Wv = 0.5 * (W.value + W.value.T)
-        out["W"] = Wv
-        if formulation == "full":
-            out["Y"] = np.stack([Yk.value for Yk in Ys])
-        out["lam"] = None if lam is None else float(lam.value)
-    if status in ("infeasible", "infeasible_inaccurate"):
-        w = []
-        for c in blocks:
-            dv = c.dual_value
-            w.append(np.nan if dv is None else float(np.trace(np.atleast_2d(dv))))
-        out["weights"] = np.array(w)
-    prog(f"{solver}: status {status}, compile {comp:.2f}s, solve {solve_t:.2f}s")
-    return out
-
-
-# ----------------------------------------------------------------------------- structured IPM
-class _StructuredSDP:
-    """Reduced (76)/(78) as a cvxopt ``conelp`` with matrix-free G and a structured KKT solver.
-
-    Variables x = [upper-triangle entries of W (row-major), lambda (H2 only)].  Cones (all 's'):
-    W - m I >= 0;  -(block_k(W) + m I) >= 0 for k in idx;  H2: [[lambda, e0^T], [e0, W]] >= 0.
-    """
-
-    def __init__(self, d: _Data, idx, m_int: float):
-        self.d = d
-        self.idx = np.asarray(idx)
-        self.m = m_int
-        n = d.n
-        self.n = n
-        C = d.C
-        self.p = p = C.shape[0]
-        self.N = N = n + p
-        Ls = len(self.idx)
-        self.Ls = Ls
-        U = np.empty((Ls, N, n))
-        U[:, :n, :] = d.A[self.idx]
-        U[:, n:, :] = C
-        self.U = U
-        self.h2 = d.kind == "h2"
-        iu = np.triu_indices(n)
-        self.iu = iu
-        self.nw = len(iu[0])
-        self.nx = self.nw + (1 if self.h2 else 0)
-        # T: vec_r(W) = T x_w
-        offd = iu[0] != iu[1]
-        rows = np.r_[iu[0] * n + iu[1], (iu[1] * n + iu[0])[offd]]
-        cols = np.r_[np.arange(self.nw), np.arange(self.nw)[offd]]
-        self.T = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(n * n, self.nw))
-        self.TT = self.T.T.tocsr()
-        self.diag_mask = ~offd
-        # cone dims and offsets
-        self.sdims = [n] + [N] * Ls + ([n + 1] if self.h2 else [])
-        self.off_blocks = n * n
-        self.off_h2 = n * n + Ls * N * N
-        self.K = sum(s * s for s in self.sdims)
-        # h
-        c0 = d.c0(m_int)
-        h = np.zeros(self.K)
-        h[:n * n] = (-max(m_int, getattr(d, "w_min", 0.0)) * np.eye(n)).ravel()   # W >= w_min I (N21)
-        Kb = np.zeros((Ls, N, N))
-        Kb[:, :n, :n] = d.const[self.idx] + c0
-        Kb[:, n:, n:] = -np.eye(p)
-        hb = -(Kb + m_int * np.eye(N))
-        h[self.off_blocks:self.off_h2] = hb.ravel()
-        if self.h2:
-            H2 = np.zeros((n + 1, n + 1))
-            H2[0, 1:] = d.e0
-            H2[1:, 0] = d.e0
-            h[self.off_h2:] = H2.ravel()
-        self.h = h
-
-    # --- vector <-> cones
-    def _mat_w(self, x):
-        n = self.n
-        Wm = np.zeros((n, n))
-        Wm[self.iu] = x[:self.nw]
-        return Wm + np.triu(Wm, 1).T
-
-    def _split(self, z):
-        """Cones of a cvxopt vector as symmetric matrices (lower triangle, column-major)."""
-        n, N, Ls = self.n, self.N, self.Ls
-        z = np.asarray(z).reshape(-1)
-        # column-major lower triangle == row-major upper triangle of the reshaped array
-        Z0 = z[:n * n].reshape(n, n)
-        Z0 = np.triu(Z0) + np.triu(Z0, 1).T
-        Zb = z[self.off_blocks:self.off_h2].reshape(Ls, N, N)
-        Zb = np.triu(Zb) + np.transpose(np.triu(Zb, 1), (0, 2, 1))
-        Z2 = None
-        if self.h2:
-            Z2 = z[self.off_h2:].reshape(n + 1, n + 1)
-            Z2 = np.triu(Z2) + np.triu(Z2, 1).T
-        return Z0, Zb, Z2
-
-    def _G(self, x):
-        """Full symmetric cone components of G x (flat)."""
-        n, N = self.n, self.N
-        W = self._mat_w(x)
-        out = np.empty(self.K)
-        out[:n * n] = (-W).ravel()
-        B = np.zeros((self.Ls, N, N))
-        UW = self.U @ W                        # (Ls, N, n) = [A_k W; C W]
-        B[:, :, :n] = UW
-        B[:, :n, :] += np.transpose(UW, (0, 2, 1))
-        out[self.off_blocks:self.off_h2] = B.ravel()
-        if self.h2:
-            M = np.zeros((n + 1, n + 1))
-            M[0, 0] = -x[self.nw]
-            M[1:, 1:] = -W
-            out[self.off_h2:] = M.ravel()
-        return out
-
-    def _GT(self, Z0, Zb, Z2):
-        """G^T applied to symmetric cone matrices -> x coordinates."""
-        n = self.n
-        # sum_k U_k^T Z_k E + E^T Z_k U_k
-        Ls, N = self.Ls, self.N
-        M = self.U.reshape(Ls * N, n).T @ np.ascontiguousarray(Zb[:, :, :n]).reshape(Ls * N, n)
-        M = M + M.T - Z0
-        lam = 0.0
-        if self.h2:
-            M = M - Z2[1:, 1:]
-            lam = -Z2[0, 0]
-        xw = M[self.iu] + np.where(self.diag_mask, 0.0, M.T[self.iu])
-        return xw if not self.h2 else np.r_[xw, lam]
-
-    def G(self, u, v, alpha=1.0, beta=0.0, trans="N"):
-        un = np.asarray(u).reshape(-1)
-        vn = np.frombuffer(v, dtype=float)
-        if trans == "N":
-            r = self._G(un)
-        else:
-            r = self._GT(*self._split(un))
-        if beta == 0.0:
-            vn[:] = alpha * r
-        else:
-            vn *= beta
-            vn += alpha * r
-
-    def kktsolver(self, Wd):
-        n, N, Ls = self.n, self.N, self.Ls
-
-        def np_mat(M, s):
-            return np.array(M, dtype=float).reshape(s, s)
-
-        rti = [np_mat(M, s) for M, s in zip(Wd["rti"], self.sdims)]
-        Zs = [R @ R.T for R in rti]          # (W^T W)^{-1} (v) = Z v Z
-        Z0 = Zs[0]
-        Zb = np.stack(Zs[1:1 + Ls])
-        RTb = np.stack(rti[1:1 + Ls])
-        # Schur complement H = G^T (W^T W)^{-1} G, assembled in vec_r(W) coordinates first
-        ZU = Zb @ self.U                                  # (Ls, N, n)
-        P1 = np.transpose(self.U, (0, 2, 1)) @ ZU          # U^T Z U
-        P2 = Zb[:, :n, :n]                                 # E^T Z E
-        P3 = ZU[:, :n, :]                                  # E^T Z U
-        nn = n * n
-        Gm = P1.reshape(Ls, nn).T @ P2.reshape(Ls, nn)     # [ab, cd] = sum P1_ab P2_cd
-        Gm += P3.reshape(Ls, nn).T @ np.transpose(P3, (0, 2, 1)).reshape(Ls, nn)
-        Hf = 2.0 * Gm.reshape(n, n, n, n).transpose(0, 2, 1, 3).reshape(nn, nn)
-        Hf += np.kron(Z0, Z0)
-        if self.h2:
-            Z2 = Zs[-1]
-            Hf += np.kron(Z2[1:, 1:], Z2[1:, 1:])
-        Hw = self.TT @ (self.TT @ Hf.T).T                 # T^T Hf T
-        if self.h2:
-            Z2 = Zs[-1]
-            z = Z2[1:, 0]
-            cross = self.TT @ np.outer(z, z).ravel()
-            H = np.empty((self.nx, self.nx))
-            H[:self.nw, :self.nw] = Hw
-            H[:self.nw, -1] = cross
-            H[-1, :self.nw] = cross
-            H[-1, -1] = Z2[0, 0] ** 2
-        else:
-            H = Hw
-        H = 0.5 * (H + H.T)
-        try:
-            cf = sla.cho_factor(H, lower=True, check_finite=False)
-        except np.linalg.LinAlgError:
-            H = H + (1e-12 * np.trace(H) / H.shape[0]) * np.eye(H.shape[0])
-            cf = sla.cho_factor(H, lower=True, check_finite=False)
-        rti2 = rti[-1] if self.h2 else None
-
-        def f(x, y, z):
-            xn = np.frombuffer(x, dtype=float)
-            zn = np.frombuffer(z, dtype=float)
-            B0, Bb, B2 = self._split(zn)
-            S0 = Z0 @ B0 @ Z0
-            Sb = Zb @ Bb @ Zb
-            S2 = (Zs[-1] @ B2 @ Zs[-1]) if self.h2 else None
-            rhs = xn + self._GT(S0, Sb, S2)
-            ux = sla.cho_solve(cf, rhs, check_finite=False)
-            Gu = self._G(ux)
-            # z := W uz = W^{-T} (G ux - bz) = rti^T (G ux - bz) rti
-            D0 = Gu[:n * n].reshape(n, n) - B0
-            out = np.empty_like(zn)
-            out[:n * n] = (rti[0].T @ D0 @ rti[0]).ravel()
-            Db = Gu[self.off_blocks:self.off_h2].reshape(Ls, N, N) - Bb
-            out[self.off_blocks:self.off_h2] = \
-                (np.transpose(RTb, (0, 2, 1)) @ Db @ RTb).ravel()
-            if self.h2:
-                D2 = Gu[self.off_h2:].reshape(n + 1, n + 1) - B2
-                out[self.off_h2:] = (rti2.T @ D2 @ rti2).ravel()
-            xn[:] = ux
-            zn[:] = out
-
-        return f
-
-    def solve(self, verbose=False, options=None, blas_threads=1):
-        import cvxopt
-        from cvxopt import solvers
-
-        c = np.zeros(self.nx)
-        if self.h2:
-            c[-1] = 1.0
-        # feastol 1e-6: the primal point is certified with numpy anyway; the dual residual only
-        # bounds the suboptimality of lambda.
-        # refinement 3 (H2): without it the dual residual grows again near the optimum (KKT
-        # accuracy, cond(W) ~ 1e4) and conelp stalls at maxiters instead of stopping at ~40.
-        opts = dict(show_progress=bool(verbose), maxiters=80, abstol=1e-7, reltol=1e-6,
-                    feastol=1e-6, refinement=3 if self.h2 else 1)
-        opts.update(options or {})
-        dims = {"l": 0, "q": [], "s": self.sdims}
-        with _BlasThreads(blas_threads):
-            sol = solvers.conelp(cvxopt.matrix(c), self.G, cvxopt.matrix(self.h), dims,
-                                 kktsolver=self.kktsolver, options=opts)
-        out = dict(status=sol["status"], iters=sol.get("iterations"), W=None, lam=None,
-                   weights=None)
-        if sol["x"] is not None and sol["status"] != "primal infeasible":
-            x = np.asarray(sol["x"]).reshape(-1)
-            out["W"] = self._mat_w(x)
-            out["lam"] = float(x[-1]) if self.h2 else None
-        if sol["status"] == "primal infeasible" and sol["z"] is not None:
-            _, Zb, _ = self._split(np.asarray(sol["z"]).reshape(-1))
-            out["weights"] = np.trace(Zb, axis1=1, axis2=2)
-        return out
-
-
-def _solve_structured(d, idx, m_int, solver_opts, verbose, prog, blas_threads=1):
-    t0 = time.perf_counter()
-    sdp = _StructuredSDP(d, idx, m_int)
-    t_build = time.perf_counter() - t0
-    prog(f"CVXOPT_KKT reduced {d.kind}: {len(idx)} vertices, {sdp.nx} variables, blocks "
-         f"{sdp.N}x{sdp.N} (internal margin {m_int:.1e})")
-    t1 = time.perf_counter()
-    try:
-        out = sdp.solve(verbose=verbose, options=solver_opts, blas_threads=blas_threads)
-        err = None
-    except (ArithmeticError, ValueError, np.linalg.LinAlgError) as e:
-        out = dict(status="solver_error", W=None, lam=None, weights=None, iters=None)
-        err = f"{type(e).__name__}: {e}"
-    st = time.perf_counter() - t1
-    status = {"optimal": "optimal", "primal infeasible": "infeasible",
-              "dual infeasible": "unbounded", "unknown": "optimal_inaccurate"}.get(
-        out["status"], out["status"])
-    prog(f"CVXOPT_KKT: status {status} ({out.get('iters')} iterations), set-up {t_build:.2f}s, "
-         f"solve {st:.2f}s")
-    return dict(status=status, W=out["W"], Y=None, lam=out["lam"], weights=out["weights"],
-                compile_time=t_build, solve_time=st, wall=st + t_build, error=err)
 
 
 # ----------------------------------------------------------------------------- driver
@@ -981,16 +228,41 @@ def _diagnose_infeasible(d, idx, out, solver, formulation, margin, solver_opts, 
     return k, why + share
 
 
-def _synthesize(kind, d: _Data, *, blas_threads=1, **kw):
-    with _BlasThreads(blas_threads):
-        return _synthesize_impl(kind, d, **kw)
+@dataclasses.dataclass
+class _Run:
+    """One synthesis in progress: its settings, the attempt log and the running time totals."""
+    kind: str
+    d: _Data
+    prog: _Progress
+    solver: str                    # resolved ("auto" replaced)
+    formulation: str
+    margin: float                  # margin requested from the solver
+    cmargin: float                 # margin the certificate must meet
+    solver_opts: dict | None
+    verbose: bool
+    attempts: list = dataclasses.field(default_factory=list)
+    notes: list = dataclasses.field(default_factory=list)
+    comp_total: float = 0.0
+    solve_total: float = 0.0
+    rounds: int = 0
+
+    @property
+    def rho_s(self) -> str:
+        return f" rho={self.d.rho:g}" if self.d.rho is not None else ""
+
+    def record(self, s: str, f: str, m_int: float, work, out: dict) -> dict:
+        """Add a solver output to the time totals and the attempt log; returns its record."""
+        self.comp_total += out["compile_time"]
+        self.solve_total += out["solve_time"]
+        rec = dict(round=self.rounds, solver=s, formulation=f, internal_margin=m_int,
+                   vertices=len(work), status=out["status"], compile_s=out["compile_time"],
+                   solve_s=out["solve_time"], error=out.get("error"))
+        self.attempts.append(rec)
+        return rec
 
 
-def _synthesize_impl(kind, d: _Data, *, solver, formulation, margin, certify_margin, vertex_subset,
-                cutting_planes, verbose, progress, solver_opts, fallback, n_init, add_per_round,
-                max_rounds, escalate=True):
-    prog = _Progress(progress)
-    t_start = time.perf_counter()
+def _check_options(d: _Data, solver, formulation, margin, certify_margin) -> tuple[str, float]:
+    """Validate the options; returns the solver ("auto" resolved) and the certificate margin."""
     if solver not in SOLVERS:
         raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
     if formulation not in ("reduced", "full"):
@@ -1001,6 +273,11 @@ def _synthesize_impl(kind, d: _Data, *, solver, formulation, margin, certify_mar
         raise ValueError(f"margin must be in (0, {d.max_margin():.3g}): the -Rt^-1 and -I blocks "
                          f"of {d.block_name} cannot have a larger margin")
     cmargin = 0.5 * margin if certify_margin is None else float(certify_margin)
+    return solver, cmargin
+
+
+def _initial_working_set(d: _Data, vertex_subset, cutting_planes: bool, n_init: int) -> list[int]:
+    """The vertices imposed in the first round."""
     L = d.L
     if vertex_subset is not None:
         work = sorted({int(k) for k in vertex_subset})
@@ -1010,112 +287,167 @@ def _synthesize_impl(kind, d: _Data, *, solver, formulation, margin, certify_mar
         work = sorted(_initial_vertices(d, n_init))
     else:
         work = list(range(L))
-    rho_s = f" rho={d.rho:g}" if d.rho is not None else ""
-    prog(f"{kind}{rho_s}: L={L}, n={d.n}, m={d.m}, formulation={formulation}, solver={solver}, "
-         f"cutting_planes={cutting_planes}, margin={margin:g} (certified at {cmargin:g})")
-    attempts, notes = [], []
-    comp_total = solve_total = 0.0
-    rounds = 0
-    while True:
-        rounds += 1
-        # --- solve on the working set, with the escalation ladder
-        ladder = [(solver, formulation, margin, solver_opts)]
-        if not escalate:
-            pass
-        elif solver == "SCS":
-            tight = dict(solver_opts or {"canon_backend": "SCIPY"})
-            tight.update(eps_abs=1e-7, eps_rel=1e-7, max_iters=100000)
-            ladder.append(("SCS", formulation, 4 * margin, tight))
-        else:
-            ladder.append((solver, formulation, min(4 * margin, 0.5 * (margin + d.max_margin())),
-                           solver_opts))
-        if escalate and fallback and solver != "CVXOPT_KKT":
-            ladder.append(("CVXOPT_KKT", "reduced", margin, None))
-        accepted = None
-        last_err = None
-        for i_att, (s, f, m_int, so) in enumerate(ladder):
-            if m_int >= d.max_margin():
+    return work
+
+
+def _escalation_ladder(d: _Data, solver, formulation, margin, solver_opts, escalate, fallback):
+    """The attempts of one round, (solver, formulation, internal margin, solver options), in order:
+    as asked; then a larger internal margin (SCS: also tighter tolerances); then CVXOPT_KKT."""
+    ladder = [(solver, formulation, margin, solver_opts)]
+    if not escalate:
+        pass
+    elif solver == "SCS":
+        tight = dict(solver_opts or {"canon_backend": "SCIPY"})
+        tight.update(eps_abs=1e-7, eps_rel=1e-7, max_iters=100000)
+        ladder.append(("SCS", formulation, 4 * margin, tight))
+    else:
+        ladder.append((solver, formulation, min(4 * margin, 0.5 * (margin + d.max_margin())),
+                       solver_opts))
+    if escalate and fallback and solver != "CVXOPT_KKT":
+        ladder.append(("CVXOPT_KKT", "reduced", margin, None))
+    return ladder
+
+
+def _raise_infeasible(run: _Run, work, out: dict, s: str, f: str, so) -> None:
+    """An infeasible status: name the vertex responsible and raise :class:`InfeasibleDesign`."""
+    d = run.d
+    k, why = _diagnose_infeasible(d, work, out, s, f, run.margin, so, run.prog)
+    msg = (f"{d.block_name} LMIs infeasible{run.rho_s} (solver {s}: {out['status']} on "
+           f"{len(work)} of {d.L} vertices)")
+    if k is not None:
+        msg = f"vertex {k}: " + msg + f"; {why}"
+    else:
+        msg += f"; {why}"
+    raise InfeasibleDesign(msg, vertex=k, block=d.block_name, rho=d.rho, kind=run.kind,
+                           attempts=run.attempts)
+
+
+def _uncertified_reason(run: _Run, rec: dict, out: dict, cert: Certificate, work) -> str | None:
+    """Record a point's certificate in its attempt; None if the point is certified on the working
+    set (and, for H2, the solver's lambda bounds e0^T W^-1 e0), else why it is not."""
+    cmargin = run.cmargin
+    wmax = float(np.max(cert.max_eig[work]))
+    rec["cert_max_eig_working"] = wmax
+    rec["cert_max_eig_all"] = cert.max_block_eig
+    rec["cert_min_eig_W"] = cert.min_eig_W
+    ok_work = wmax < -cmargin and cert.min_eig_W > cmargin
+    lam_ok = True
+    if run.kind == "h2" and out["lam"] is not None and cert.lambda_ is not None:
+        lam_ok = out["lam"] >= cert.lambda_ * (1 - _LAM_RTOL) - 1e-12
+    if ok_work and lam_ok:
+        return None
+    return (f"{rec['solver']} ({out['status']}) point not certified on its own vertices: max "
+            f"block eigenvalue {wmax:+.2e} (need < {-cmargin:.1e}), min eig W "
+            f"{cert.min_eig_W:.2e}" + ("" if lam_ok else ", lambda < e0^T W^-1 e0"))
+
+
+def _solve_working_set(run: _Run, work, ladder) -> tuple:
+    """Solve on the working set down the escalation ladder; returns the first point certified on
+    it as (solver, formulation, internal margin, solver output, W, Y, certificate)."""
+    d = run.d
+    last_err = None
+    for i_att, (s, f, m_int, so) in enumerate(ladder):
+        if m_int >= d.max_margin():
+            continue
+        out = _run_solver(d, work, s, f, m_int, so, run.verbose, run.prog)
+        rec = run.record(s, f, m_int, work, out)
+        if out["status"] in ("infeasible", "infeasible_inaccurate"):
+            if s == "SCS" and i_att + 1 < len(ladder):
+                # a first-order verdict: confirm with the next attempt of the ladder
+                last_err = f"SCS: status {out['status']}"
+                run.notes.append(f"round {run.rounds}: SCS reported {out['status']}; confirming")
+                run.prog(last_err + "; confirming with the next attempt")
                 continue
-            out = _run_solver(d, work, s, f, m_int, so, verbose, prog)
-            comp_total += out["compile_time"]
-            solve_total += out["solve_time"]
-            rec = dict(round=rounds, solver=s, formulation=f, internal_margin=m_int,
-                       vertices=len(work), status=out["status"], compile_s=out["compile_time"],
-                       solve_s=out["solve_time"], error=out.get("error"))
-            attempts.append(rec)
-            if out["status"] in ("infeasible", "infeasible_inaccurate"):
-                if s == "SCS" and i_att + 1 < len(ladder):
-                    # a first-order verdict: confirm with the next attempt of the ladder
-                    last_err = f"SCS: status {out['status']}"
-                    notes.append(f"round {rounds}: SCS reported {out['status']}; confirming")
-                    prog(last_err + "; confirming with the next attempt")
-                    continue
-                k, why = _diagnose_infeasible(d, work, out, s, f, margin, so, prog)
-                msg = (f"{d.block_name} LMIs infeasible{rho_s} (solver {s}: {out['status']} on "
-                       f"{len(work)} of {L} vertices)")
-                if k is not None:
-                    msg = f"vertex {k}: " + msg + f"; {why}"
-                else:
-                    msg += f"; {why}"
-                raise InfeasibleDesign(msg, vertex=k, block=d.block_name, rho=d.rho, kind=kind,
-                                       attempts=attempts)
-            if out["W"] is None:
-                rec["certificate"] = None
-                last_err = f"{s}: status {out['status']} without a point ({out.get('error')})"
-                notes.append(last_err)
-                continue
-            W, Y = _complete(d, out, f, work)
-            cert = _certify(d, W, Y)
-            wmax = float(np.max(cert.max_eig[work]))
-            rec["cert_max_eig_working"] = wmax
-            rec["cert_max_eig_all"] = cert.max_block_eig
-            rec["cert_min_eig_W"] = cert.min_eig_W
-            ok_work = wmax < -cmargin and cert.min_eig_W > cmargin
-            lam_ok = True
-            if kind == "h2" and out["lam"] is not None and cert.lambda_ is not None:
-                lam_ok = out["lam"] >= cert.lambda_ * (1 - _LAM_RTOL) - 1e-12
-            if ok_work and lam_ok:
-                accepted = (s, f, m_int, out, W, Y, cert)
-                if (s, f) != (solver, formulation) or m_int != margin:
-                    notes.append(f"round {rounds}: accepted {s}/{f} with internal margin "
-                                 f"{m_int:.1e} after {len(attempts) - 1} failed attempt(s)")
-                break
-            last_err = (f"{s} ({out['status']}) point not certified on its own vertices: max "
-                        f"block eigenvalue {wmax:+.2e} (need < {-cmargin:.1e}), min eig W "
-                        f"{cert.min_eig_W:.2e}" + ("" if lam_ok else ", lambda < e0^T W^-1 e0"))
-            notes.append(f"round {rounds}: {last_err}")
-            prog(last_err + "; escalating")
-        if accepted is None:
-            raise InfeasibleDesign(
-                f"no certified point{rho_s} after {len(ladder)} attempts: {last_err}",
-                block=d.block_name, rho=d.rho, kind=kind, attempts=attempts)
-        s, f, m_int, out, W, Y, cert = accepted
-        bad = np.flatnonzero(~(cert.max_eig < -cmargin))
-        prog(f"round {rounds}: {len(work)} vertices imposed, certified max block eigenvalue over "
-             f"all {L}: {cert.max_block_eig:+.3e} (vertex {cert.worst_vertex}), {len(bad)} fail")
-        if len(bad) == 0:
-            break
-        if not cutting_planes:
-            _raise_if_uncertified(d, cert, cmargin, extra=" (vertices not imposed: "
-                                  "use cutting_planes=True or all vertices)", attempts=attempts)
-        if rounds >= max_rounds:
-            _raise_if_uncertified(d, cert, cmargin, extra=f" after {rounds} cutting-plane rounds",
-                                  attempts=attempts)
-        new = [int(k) for k in bad[np.argsort(-cert.max_eig[bad])] if k not in set(work)]
-        if not new:  # violated vertices are already imposed: solver accuracy, ladder exhausted
-            _raise_if_uncertified(d, cert, cmargin, attempts=attempts)
-        work = sorted(set(work) | set(new[:add_per_round]))
+            _raise_infeasible(run, work, out, s, f, so)
+        if out["W"] is None:
+            rec["certificate"] = None
+            last_err = f"{s}: status {out['status']} without a point ({out.get('error')})"
+            run.notes.append(last_err)
+            continue
+        W, Y = _complete(d, out, f, work)
+        cert = _certify(d, W, Y)
+        last_err = _uncertified_reason(run, rec, out, cert, work)
+        if last_err is None:
+            if (s, f) != (run.solver, run.formulation) or m_int != run.margin:
+                run.notes.append(f"round {run.rounds}: accepted {s}/{f} with internal margin "
+                                 f"{m_int:.1e} after {len(run.attempts) - 1} failed attempt(s)")
+            return s, f, m_int, out, W, Y, cert
+        run.notes.append(f"round {run.rounds}: {last_err}")
+        run.prog(last_err + "; escalating")
+    raise InfeasibleDesign(
+        f"no certified point{run.rho_s} after {len(ladder)} attempts: {last_err}",
+        block=run.d.block_name, rho=run.d.rho, kind=run.kind, attempts=run.attempts)
+
+
+def _next_working_set(run: _Run, work, cert: Certificate, cutting_planes: bool, max_rounds: int,
+                      add_per_round: int) -> list[int] | None:
+    """After a round: None if all L vertices are certified, else the working set with the most
+    violated vertices added (cutting planes); raises when no further round can help."""
+    d, cmargin, attempts = run.d, run.cmargin, run.attempts
+    bad = np.flatnonzero(~(cert.max_eig < -cmargin))
+    run.prog(f"round {run.rounds}: {len(work)} vertices imposed, certified max block eigenvalue "
+             f"over all {d.L}: {cert.max_block_eig:+.3e} (vertex {cert.worst_vertex}), "
+             f"{len(bad)} fail")
+    if len(bad) == 0:
+        return None
+    if not cutting_planes:
+        _raise_if_uncertified(d, cert, cmargin, extra=" (vertices not imposed: "
+                              "use cutting_planes=True or all vertices)", attempts=attempts)
+    if run.rounds >= max_rounds:
+        _raise_if_uncertified(d, cert, cmargin, extra=f" after {run.rounds} cutting-plane rounds",
+                              attempts=attempts)
+    new = [int(k) for k in bad[np.argsort(-cert.max_eig[bad])] if k not in set(work)]
+    if not new:  # violated vertices are already imposed: solver accuracy, ladder exhausted
+        _raise_if_uncertified(d, cert, cmargin, attempts=attempts)
+    return sorted(set(work) | set(new[:add_per_round]))
+
+
+def _accepted_result(run: _Run, accepted: tuple, work, t_start: float) -> LMIResult:
+    """The design of the last round's accepted point, reported on the progress callback."""
+    s, f, _m_int, out, W, Y, cert = accepted
+    d = run.d
     K = _gains(W, Y)
-    res = LMIResult(W=W, Y=Y, K=K, rho=d.rho, kind=kind, solver=s, formulation=f,
-                    status=out["status"], solve_time_s=solve_total, compile_time_s=comp_total,
-                    certificate=cert, lambda_=out["lam"], e0=d.e0, margin=margin,
-                    certify_margin=cmargin, vertices_used=list(work), rounds=rounds,
-                    attempts=attempts, notes=notes, wall_time_s=time.perf_counter() - t_start)
-    prog(f"done{rho_s}: {s}/{f}, {len(work)}/{L} vertices imposed in {rounds} round(s); "
-         f"certified margin {cert.margin:.3e}" +
-         (f", V(e0) <= {cert.lambda_:.6g}" if cert.lambda_ is not None else "") +
-         f"; wall {res.wall_time_s:.2f}s")
+    res = LMIResult(W=W, Y=Y, K=K, rho=d.rho, kind=run.kind, solver=s, formulation=f,
+                    status=out["status"], solve_time_s=run.solve_total,
+                    compile_time_s=run.comp_total, certificate=cert, lambda_=out["lam"], e0=d.e0,
+                    margin=run.margin, certify_margin=run.cmargin, vertices_used=list(work),
+                    rounds=run.rounds, attempts=run.attempts, notes=run.notes,
+                    wall_time_s=time.perf_counter() - t_start)
+    run.prog(f"done{run.rho_s}: {s}/{f}, {len(work)}/{d.L} vertices imposed in {run.rounds} "
+             f"round(s); certified margin {cert.margin:.3e}" +
+             (f", V(e0) <= {cert.lambda_:.6g}" if cert.lambda_ is not None else "") +
+             f"; wall {res.wall_time_s:.2f}s")
     return res
+
+
+def _synthesize(kind, d: _Data, *, blas_threads=1, **kw):
+    with _BlasThreads(blas_threads):
+        return _synthesize_impl(kind, d, **kw)
+
+
+def _synthesize_impl(kind, d: _Data, *, solver, formulation, margin, certify_margin, vertex_subset,
+                     cutting_planes, verbose, progress, solver_opts, fallback, n_init,
+                     add_per_round, max_rounds, escalate=True):
+    """Rounds on a working set of vertices until all L are certified (one round without cutting
+    planes); each round goes down the escalation ladder until a point is certified on the set."""
+    prog = _Progress(progress)
+    t_start = time.perf_counter()
+    solver, cmargin = _check_options(d, solver, formulation, margin, certify_margin)
+    work = _initial_working_set(d, vertex_subset, cutting_planes, n_init)
+    run = _Run(kind, d, prog, solver, formulation, margin, cmargin, solver_opts, verbose)
+    prog(f"{kind}{run.rho_s}: L={d.L}, n={d.n}, m={d.m}, formulation={formulation}, "
+         f"solver={solver}, cutting_planes={cutting_planes}, margin={margin:g} "
+         f"(certified at {cmargin:g})")
+    while True:
+        run.rounds += 1
+        ladder = _escalation_ladder(d, solver, formulation, margin, solver_opts, escalate,
+                                    fallback)
+        accepted = _solve_working_set(run, work, ladder)
+        new_work = _next_working_set(run, work, accepted[-1], cutting_planes, max_rounds,
+                                     add_per_round)
+        if new_work is None:
+            return _accepted_result(run, accepted, work, t_start)
+        work = new_work
 
 
 def synthesize_hinf(A, D, Am, g, Qt, R, dF, deps, rho, solver: str = "auto",
@@ -1257,64 +589,3 @@ def min_feasible_rho(A, D, Am, g, Qt, R, dF, deps, lo: float = 1.0, hi: float = 
         else:
             b, best = mid, r
     return RhoSearch(b, best, a, history)
-
-
-# ----------------------------------------------------------------------------- synthetic data
-def example_vertex_set(n: int = 8, m: int = 2, L: int = 6, nv: int | None = None,
-                       nx: int | None = None, seed: int = 0, *, R: float = 1e-2,
-                       q: tuple[float, float] = (1e-2, 1e-3),
-                       dF: tuple[float, float, float] = (0.05, 0.1, 0.5), deps: float = 0.1,
-                       d_ref: float = 25.0, d_err: float = 1.0, am: float = 0.5,
-                       spread: float = 0.5, unstable_vertex: int | None = None) -> dict:
-    """Synthetic, physically shaped vertex set of (70) for tests and benchmarks.
-
-    e = [x_r (n - 2m reference-model states), e_p (m position errors), e_v (m velocity errors)];
-    ``A_k = [[-10 I, 0, 0], [0, 0, I], [N_r,k, N_p,k, -0.5 I + N_v,k]]`` with bounded random
-    vertex-dependent couplings of size ``spread``; ``g = [0; 0; I]`` (constant); the first
-    ``n - 2m`` disturbance channels are the reference input r (``d_ref I`` into x_r, ``-0.2 d_ref``
-    into e_p), the rest act on e_v; ``Am_k`` couples other agents' states into e_v.
-    ``Qt = diag(0, q_p I, q_v I)`` (singular), ``dF = diag(dF_r, dF_p, dF_v)``.
-    ``unstable_vertex``: make x_r[0] unstable (+1, uncontrollable) at that vertex -> infeasible.
-    Returns a dict with A, D, Am, g, Qt, R, dF, deps.
-    """
-    nv = n if nv is None else nv
-    nx = n if nx is None else nx
-    nr = n - 2 * m
-    if nr < 0:
-        raise ValueError("need n >= 2 m")
-    rng = np.random.default_rng(seed)
-    r_, p_, v_ = slice(0, nr), slice(nr, nr + m), slice(nr + m, n)
-
-    def unif(*shape):
-        return rng.uniform(-1.0, 1.0, shape) * math.sqrt(3.0)   # unit variance, bounded
-
-    A = np.zeros((L, n, n))
-    D = np.zeros((L, n, nv))
-    Am = np.zeros((L, n, nx))
-    for k in range(L):
-        A[k, r_, r_] = -10.0 * np.eye(nr)
-        A[k, p_, v_] = np.eye(m)
-        A[k, v_, p_] = spread * unif(m, m) / math.sqrt(m)
-        A[k, v_, v_] = -0.5 * np.eye(m) + spread * unif(m, m) / math.sqrt(m)
-        if nr:
-            A[k, v_, r_] = spread * unif(m, nr) / math.sqrt(nr)
-        nref = min(nr, nv)
-        D[k, r_, :nref] = d_ref * np.eye(nr, nref)
-        jj = min(nref, m)
-        if jj:
-            D[k, p_, :jj] = -0.2 * d_ref * (1 + 0.2 * unif()) * np.eye(m, jj)
-        rest = nv - nref
-        if rest > 0:
-            D[k, v_, nref:] = d_err * (np.eye(m, rest) + 0.2 * unif(m, rest))
-        Am[k, v_, :] = am * unif(m, nx) / math.sqrt(nx)
-    if unstable_vertex is not None:
-        if nr == 0:
-            raise ValueError("unstable_vertex needs reference states (n > 2m)")
-        A[unstable_vertex, 0, 0] = 1.0
-    g = np.zeros((n, m))
-    g[v_] = np.eye(m)
-    Qt = np.zeros((n, n))
-    Qt[p_, p_] = q[0] * np.eye(m)
-    Qt[v_, v_] = q[1] * np.eye(m)
-    dFm = np.diag(np.r_[dF[0] * np.ones(nr), dF[1] * np.ones(m), dF[2] * np.ones(m)])
-    return dict(A=A, D=D, Am=Am, g=g, Qt=Qt, R=R * np.eye(m), dF=dFm, deps=deps)

@@ -254,9 +254,56 @@ def build_agent(kind: str, cfg: dict) -> AgentDesign:
 
 
 # ----------------------------------------------------------------------------- the pipeline
+@dataclass
+class _TPStage:
+    """The TP model (67)-(68) of one agent type, its approximation errors and its time."""
+    tp: object
+    err: dict              # off-grid points of the scheduling box
+    err_region: dict       # the whole region (unscheduled coordinates varying too)
+    seconds: float         # sampling + TP model transformation
+
+
+@dataclass
+class _LMIData:
+    """What the H-inf (76) and H2 (78)-(80) LMIs of one agent type share, on the LMI state (N20)."""
+    A: np.ndarray          # (L, n_l, n_l) vertices
+    D: np.ndarray          # (L, n_l, nv) D_c at every vertex
+    Am: np.ndarray         # (L, n_l, nx) Am_c at every vertex
+    D_c: np.ndarray        # constant bound, N17
+    Am_c: np.ndarray       # constant bound, N17
+    g: np.ndarray
+    Qt: np.ndarray
+    e0: np.ndarray
+    dF: np.ndarray         # Assumption IV.1 bound Delta F
+    deps: float            # Assumption IV.1 bound Delta eps
+    dF_coords: np.ndarray  # coordinates Delta F acts on
+    rho: float
+    E: np.ndarray | None   # lemma rows (None: the 2I of (76) as printed)
+    w_min: float           # W >= w_min I (gain bound, N21)
+    keep: np.ndarray       # the LMI state's error coordinates
+    n_full: int            # size of the whole error state
+
+
 def design_agent(agent: AgentDesign, cfg: dict, kinds=("hinf", "h2"), rng=None, progress=_log) -> dict:
     """Sampling -> TP -> bounds -> LMIs for one agent type; returns {kind: artifact arrays}."""
     rng = rng if rng is not None else np.random.default_rng(0)
+    tps = _tp_stage(agent, cfg, rng, progress)
+    data = _lmi_data(agent, cfg, tps.tp.vertices, rng, progress)
+    out = {}
+    for kind in kinds:
+        t1 = time.perf_counter()
+        res = _solve_lmis(agent, cfg, kind, data, progress)
+        t_lmi = time.perf_counter() - t1
+        cert = res.certificate
+        progress(f"{agent.kind}: {kind} certified with {res.solver}: max vertex eigenvalue "
+                 f"{cert.max_block_eig:.3e}, min eig W {cert.min_eig_W:.3e}  [{t_lmi:.1f} s]")
+        out[kind] = _artifact_arrays(agent, cfg, kind, res, t_lmi, data, tps)
+    return out
+
+
+def _tp_stage(agent: AgentDesign, cfg: dict, rng, progress) -> _TPStage:
+    """Sampling A = d f~/d e over the scheduling box (65)-(66), the TP model transformation
+    (67)-(68) and its approximation errors."""
     box, lpv = agent.box, agent.lpv
     fun = lambda p: lpv.matrices(box.embed(np.asarray(p, float)))[0]
     t0 = time.perf_counter()
@@ -268,15 +315,19 @@ def design_agent(agent: AgentDesign, cfg: dict, kinds=("hinf", "h2"), rng=None, 
                                max_rank=tpc.get("max_rank"),
                                progress=tp_model.print_progress(f"{agent.kind} sampling"))
     t_tp = time.perf_counter() - t0
-    A = tp.vertices
-    L = A.shape[0]
+    L = tp.vertices.shape[0]
     err = tp.approximation_error(fun, n_points=1000, rng=rng)
     err_region = region_approximation_error(agent, tp, rng, n_points=1000)
     progress(f"{agent.kind}: TP model with L = {L} vertices (ranks {tp.ranks}), relative error on 1000 "
              f"off-grid points: max {err['max']:.2e} mean {err['mean']:.2e}; over the whole region "
              f"(unscheduled coordinates varying too): max {err_region['max']:.2e} mean {err_region['mean']:.2e}"
              f"  [{t_tp:.1f} s]")
-    acfg = cfg["agents"][agent.kind]
+    return _TPStage(tp, err, err_region, t_tp)
+
+
+def _model_error_bounds(agent: AgentDesign, acfg: dict, rng, progress) -> tuple:
+    """Assumption IV.1 bounds (Delta F, Delta eps, the coordinates Delta F acts on), estimated from
+    the nominal-vs-true difference or zero (nominal design)."""
     if acfg["model_error"] == "estimate":
         coords = acfg["model_error_coordinates"]
         where = agent.region if coords is None else _BoundRegion(agent.region, np.asarray(coords, int))
@@ -290,69 +341,86 @@ def design_agent(agent: AgentDesign, cfg: dict, kinds=("hinf", "h2"), rng=None, 
         dF, deps = np.zeros((n, n)), 0.0
         dF_coords = np.zeros(0, int)
         progress(f"{agent.kind}: model_error: zero -> nominal design (Delta F = 0, Delta eps = 0)")
-    # restrict to the LMI state (N20): excluded coordinates only schedule the vertex matrices
+    return dF, deps, dF_coords
+
+
+def _gain_bound(agent: AgentDesign, acfg: dict, deps: float, progress) -> float:
+    """w_min of W >= w_min I from the agent type's max_gain (0: no bound)."""
+    # ||K_k|| = ||Rt^-1 g^T W^-1|| <= ||Rt^-1|| / lambda_min(W), Rt = R + deps^2 I (||g|| = 1):
+    # W >= w_min I bounds the gain (N21; Rt rather than R, N20)
+    mg = acfg.get("max_gain")
+    rt_min = float(np.linalg.eigvalsh(agent.R + deps ** 2 * np.eye(agent.R.shape[0])).min())
+    w_min = 0.0 if mg is None else float(1.0 / (rt_min * float(mg)))
+    if w_min:
+        progress(f"{agent.kind}: gain bound ||K|| <= {float(mg):g} -> W >= {w_min:.4g} I")
+    return w_min
+
+
+def _lmi_data(agent: AgentDesign, cfg: dict, A: np.ndarray, rng, progress) -> _LMIData:
+    """Model-error bounds, then everything restricted to the LMI state (N20): excluded coordinates
+    only schedule the vertex matrices A (L, n, n)."""
+    acfg = cfg["agents"][agent.kind]
+    L = A.shape[0]
+    dF, deps, dF_coords = _model_error_bounds(agent, acfg, rng, progress)
     keep, n_full = agent.lmi_states, agent.error_system.n
     ix = np.ix_(keep, keep)
     if keep.size < n_full:
         progress(f"{agent.kind}: LMI state = {keep.size} of {n_full} error coordinates "
                  f"(excluded {sorted(set(range(n_full)) - set(keep.tolist()))}: scheduling parameters)")
     A = np.ascontiguousarray(A[:, keep][:, :, keep])
-    dF = dF[ix]
     g = agent.error_system.input_matrix()[keep]
-    Qt, e0 = agent.Qt[ix], agent.e0[keep]
     D_c, Am_c = agent.D[keep], agent.Am[keep]
-    D = np.broadcast_to(D_c, (L,) + D_c.shape)
-    Am = np.broadcast_to(Am_c, (L,) + Am_c.shape)
     rho = float(cfg["rho"])
     E = g if acfg["lemma_rows"] == "matched" else None
+    w_min = _gain_bound(agent, acfg, deps, progress)
+    return _LMIData(A=A, D=np.broadcast_to(D_c, (L,) + D_c.shape), Am=np.broadcast_to(Am_c, (L,) + Am_c.shape),
+                    D_c=D_c, Am_c=Am_c, g=g, Qt=agent.Qt[ix], e0=agent.e0[keep], dF=dF[ix], deps=deps,
+                    dF_coords=dF_coords, rho=rho, E=E, w_min=w_min, keep=keep, n_full=n_full)
+
+
+def _solve_lmis(agent: AgentDesign, cfg: dict, kind: str, data: _LMIData, progress):
+    """The H-infinity (76) or H2 (78)-(80) LMIs of one agent type, certified (lmi.py)."""
+    progress(f"{agent.kind}: solving the {'H-infinity (76)' if kind == 'hinf' else 'H2 (78)-(80)'} LMIs "
+             f"with {cfg['solver']} ...")
     # cutting planes (lmi.py): solve on a few vertices, add the most violated, certify all L
     cpl = cfg["cutting_planes"]
     cp = dict(cutting_planes=bool(cpl), **(cpl if isinstance(cpl, dict) else {}))
-    # ||K_k|| = ||Rt^-1 g^T W^-1|| <= ||Rt^-1|| / lambda_min(W), Rt = R + deps^2 I (||g|| = 1):
-    # W >= w_min I bounds the gain (N21; Rt rather than R, N20)
-    mg = cfg["agents"][agent.kind].get("max_gain")
-    rt_min = float(np.linalg.eigvalsh(agent.R + deps ** 2 * np.eye(agent.R.shape[0])).min())
-    w_min = 0.0 if mg is None else float(1.0 / (rt_min * float(mg)))
-    if w_min:
-        progress(f"{agent.kind}: gain bound ||K|| <= {float(mg):g} -> W >= {w_min:.4g} I")
-    out = {}
-    for kind in kinds:
-        t1 = time.perf_counter()
-        progress(f"{agent.kind}: solving the {'H-infinity (76)' if kind == 'hinf' else 'H2 (78)-(80)'} LMIs "
-                 f"with {cfg['solver']} ...")
-        if kind == "hinf":
-            res = lmi.synthesize_hinf(A, D, Am, g, Qt, agent.R, dF, deps, rho, solver=cfg["solver"],
-                                      margin=float(cfg["margin"]), lemma_rows=E, w_min=w_min, **cp)
-        else:
-            res = lmi.synthesize_h2(A, g, Qt, agent.R, dF, deps, e0, solver=cfg["solver"],
-                                    margin=float(cfg["margin"]), lemma_rows=E, w_min=w_min, **cp)
-        t_lmi = time.perf_counter() - t1
-        cert = res.certificate
-        progress(f"{agent.kind}: {kind} certified with {res.solver}: max vertex eigenvalue "
-                 f"{cert.max_block_eig:.3e}, min eig W {cert.min_eig_W:.3e}  [{t_lmi:.1f} s]")
-        arrays = {
-            "format_version": np.array(ARTIFACT_FORMAT_VERSION), "agent_type": np.array(agent.kind),
-            "design_kind": np.array(kind), "model_hash": np.array(agent.model_hash),
-            "K": _expand_gains(res.K, keep, n_full), "Y": res.Y, "W": res.W,
-            "lmi_states": keep, "w_min": np.array(w_min), "rho": np.array(rho if kind == "hinf" else np.inf),
-            "vertices_A": A, "D": D_c, "Am": Am_c, "g": g, "Qt": Qt, "R": agent.R,
-            "delta_F": dF, "delta_eps": np.array(deps), "margin": np.array(float(cfg["margin"])),
-            "lemma_rows": np.eye(g.shape[0]) if E is None else E,
-            "model_error": np.array(acfg["model_error"]), "delta_F_coordinates": dF_coords,
-            "vertices_imposed": np.asarray(res.vertices_used, int),
-            "e0": e0, "lambda_h2": np.array(res.lambda_ if kind == "h2" and res.lambda_ is not None else np.nan),
-            "cert_max_eig": np.asarray(cert.max_eig), "cert_min_eig_W": np.array(cert.min_eig_W),
-            "sched_indices": box.indices, "sched_minus": box.minus, "sched_names": np.array(box.names),
-            "approx_error_max": np.array(err["max"]), "approx_error_mean": np.array(err["mean"]),
-            "region_error_max": np.array(err_region["max"]), "region_error_mean": np.array(err_region["mean"]),
-            "solver": np.array(res.solver), "formulation": np.array(res.formulation),
-            "time_tp_s": np.array(t_tp), "time_lmi_s": np.array(t_lmi),
-            "config_yaml": np.array(cfg["_text"]), "versions": np.array(json.dumps(_versions())),
-            "created": np.array(_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")),
-        }
-        arrays.update({f"tp_{k}": v for k, v in tp.to_arrays().items()})
-        out[kind] = arrays
-    return out
+    if kind == "hinf":
+        return lmi.synthesize_hinf(data.A, data.D, data.Am, data.g, data.Qt, agent.R, data.dF, data.deps,
+                                   data.rho, solver=cfg["solver"], margin=float(cfg["margin"]),
+                                   lemma_rows=data.E, w_min=data.w_min, **cp)
+    return lmi.synthesize_h2(data.A, data.g, data.Qt, agent.R, data.dF, data.deps, data.e0, solver=cfg["solver"],
+                             margin=float(cfg["margin"]), lemma_rows=data.E, w_min=data.w_min, **cp)
+
+
+def _artifact_arrays(agent: AgentDesign, cfg: dict, kind: str, res, t_lmi: float, data: _LMIData,
+                     tps: _TPStage) -> dict:
+    """The gain artifact of one design (layout: design/gains/README.md)."""
+    cert, box, err, err_region = res.certificate, agent.box, tps.err, tps.err_region
+    acfg = cfg["agents"][agent.kind]
+    arrays = {
+        "format_version": np.array(ARTIFACT_FORMAT_VERSION), "agent_type": np.array(agent.kind),
+        "design_kind": np.array(kind), "model_hash": np.array(agent.model_hash),
+        "K": _expand_gains(res.K, data.keep, data.n_full), "Y": res.Y, "W": res.W,
+        "lmi_states": data.keep, "w_min": np.array(data.w_min),
+        "rho": np.array(data.rho if kind == "hinf" else np.inf),
+        "vertices_A": data.A, "D": data.D_c, "Am": data.Am_c, "g": data.g, "Qt": data.Qt, "R": agent.R,
+        "delta_F": data.dF, "delta_eps": np.array(data.deps), "margin": np.array(float(cfg["margin"])),
+        "lemma_rows": np.eye(data.g.shape[0]) if data.E is None else data.E,
+        "model_error": np.array(acfg["model_error"]), "delta_F_coordinates": data.dF_coords,
+        "vertices_imposed": np.asarray(res.vertices_used, int),
+        "e0": data.e0, "lambda_h2": np.array(res.lambda_ if kind == "h2" and res.lambda_ is not None else np.nan),
+        "cert_max_eig": np.asarray(cert.max_eig), "cert_min_eig_W": np.array(cert.min_eig_W),
+        "sched_indices": box.indices, "sched_minus": box.minus, "sched_names": np.array(box.names),
+        "approx_error_max": np.array(err["max"]), "approx_error_mean": np.array(err["mean"]),
+        "region_error_max": np.array(err_region["max"]), "region_error_mean": np.array(err_region["mean"]),
+        "solver": np.array(res.solver), "formulation": np.array(res.formulation),
+        "time_tp_s": np.array(tps.seconds), "time_lmi_s": np.array(t_lmi),
+        "config_yaml": np.array(cfg["_text"]), "versions": np.array(json.dumps(_versions())),
+        "created": np.array(_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")),
+    }
+    arrays.update({f"tp_{k}": v for k, v in tps.tp.to_arrays().items()})
+    return arrays
 
 
 def _expand_gains(K: np.ndarray, keep: np.ndarray, n: int) -> np.ndarray:
