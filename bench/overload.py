@@ -54,7 +54,7 @@ def main(argv=None) -> int:
     ap.add_argument("--backend", choices=("dds", "rclpy"), default="dds")
     ap.add_argument("--modes", choices=("lockstep", "realtime"), nargs="+", default=["lockstep", "realtime"])
     a = ap.parse_args(argv)
-    from hybrid_team_control.runtime.node_set import controller_groups
+    from hybrid_team_sim.node_set import controller_groups
     from hybrid_team_control.runtime.scenario import load_scenario
 
     cfg = yaml.safe_load(Path(a.scenario).read_text())

@@ -76,4 +76,4 @@ ENV RMW_IMPLEMENTATION=rmw_cyclonedds_cpp
 WORKDIR /ws/out
 # Sources ROS and the overlay (local_setup.sh is always written by colcon-core), then runs CMD.
 ENTRYPOINT ["/bin/bash", "-c", "source /opt/ros/jazzy/setup.bash && . /ws/ros_ws/install/local_setup.sh && exec \"$@\"", "--"]
-CMD ["ros2", "launch", "hybrid_team_control", "paper_scenario.launch.py", "record:=/ws/out/paper.mcap"]
+CMD ["ros2", "launch", "hybrid_team_sim", "paper_scenario.launch.py", "record:=/ws/out/paper.mcap"]

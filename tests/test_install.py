@@ -162,9 +162,11 @@ def _guard_log(inst: Install) -> list:
 
 def test_installed_layout_refers_nowhere_back(installed):
     share = installed.share / "hybrid_team_control"
-    for rel in ("package.xml", "scenarios/paper.yaml", "launch/paper_scenario.launch.py", "launch/scenario.launch.py",
-                "urdf/biped.urdf", "design/paper.yaml", "design/gains/agents/team1_leader.yaml"):
+    for rel in ("package.xml", "scenarios/paper.yaml", "urdf/biped.urdf", "design/paper.yaml",
+                "design/gains/agents/team1_leader.yaml"):
         assert (share / rel).is_file(), rel
+    for rel in ("package.xml", "launch/paper_scenario.launch.py", "launch/scenario.launch.py"):
+        assert (installed.share / "hybrid_team_sim" / rel).is_file(), rel
     for name in GAINS:
         assert (share / "design/gains" / name).read_bytes() == (REPO / "design/gains" / name).read_bytes(), name
     for pkg in PY_PACKAGES:

@@ -2,7 +2,7 @@
 against stand-ins that accept exactly the documented arguments (tests/launch_stubs), in a fresh
 interpreter, and what they build is compared with the node set `hybrid-team launch` starts.
 
-What is checked: the same processes, names, namespaces and parameters as runtime.node_set; every
+What is checked: the same processes, names, namespaces and parameters as hybrid_team_sim.node_set; every
 executable exists in its package's setup.py; every parameter is one the node declares, with the
 declared type; the backend reaches every node; the launch shuts down when the last simulator
 exits and when any other node exits; the file imports nothing heavy (no numba, LMI, cvxpy, rclpy,
@@ -18,12 +18,12 @@ from pathlib import Path
 import pytest
 import yaml
 
-from hybrid_team_control.runtime.node_set import PARAMETERS, node_set
+from hybrid_team_sim.node_set import PARAMETERS, node_set
 from hybrid_team_control.runtime.scenario import load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 STUBS = REPO / "tests" / "launch_stubs"
-LAUNCH_DIR = REPO / "ros_ws" / "src" / "hybrid_team_control" / "launch"
+LAUNCH_DIR = REPO / "ros_ws" / "src" / "hybrid_team_sim" / "launch"
 SMALL = REPO / "tests" / "data" / "scenario_small.yaml"
 HEAVY = ("numba", "cvxpy", "pinocchio", "rclpy", "cyclonedds", "hybrid_team_control.design.lmi",
          "hybrid_team_control.design.pipeline", "matplotlib")

@@ -218,8 +218,11 @@ def test_colcon_build_installs_the_data_under_share(workspace):
     install, _, _ = workspace
     share = install / "hybrid_team_control" / "share" / "hybrid_team_control"
     src = SRC / "hybrid_team_control"
-    assert sorted(p.name for p in (share / "launch").glob("*.py")) == sorted(p.name for p in (src / "launch").glob("*.py"))
-    assert {"paper_scenario.launch.py", "scenario.launch.py"} <= {p.name for p in (share / "launch").iterdir()}
+    sim_share = install / "hybrid_team_sim" / "share" / "hybrid_team_sim"
+    assert sorted(p.name for p in (sim_share / "launch").glob("*.py")) == \
+        sorted(p.name for p in (SRC / "hybrid_team_sim" / "launch").glob("*.launch.py"))
+    assert {"paper_scenario.launch.py", "scenario.launch.py"} <= {p.name for p in (sim_share / "launch").iterdir()}
+    assert not (share / "launch").exists()          # the launch files are hybrid_team_sim's
     assert sorted(p.name for p in (share / "scenarios").iterdir()) == sorted(p.name for p in (src / "scenarios").glob("*.yaml"))
     assert (share / "urdf" / "biped.urdf").read_bytes() == (src / "hybrid_team_control/models/data/biped.urdf").read_bytes()
     assert (share / "design" / "paper.yaml").read_bytes() == (REPO / "design/paper.yaml").read_bytes()
@@ -344,7 +347,7 @@ def test_dockerfile_builds_with_the_tested_script():
     entry = [arg for word, arg in ins if word == "ENTRYPOINT"][0]
     assert f"{install}/local_setup.sh" in entry, (install, entry)
     cmd = json.loads([arg for word, arg in ins if word == "CMD"][0])
-    assert cmd[:4] == ["ros2", "launch", "hybrid_team_control", "paper_scenario.launch.py"], cmd
+    assert cmd[:4] == ["ros2", "launch", "hybrid_team_sim", "paper_scenario.launch.py"], cmd
 
 
 def _image_requirements() -> tuple:
@@ -419,9 +422,9 @@ def test_package_xml_declares_every_dependency(pkg):
                 "ament_index_python", "python3-numpy", "python3-yaml", "python3-numba"):
         assert key in declared, (xml, key)
     if pkg == "hybrid_team_control":
-        assert {"launch", "launch_ros", "pinocchio", "python3-scipy", "geometry_msgs"} <= declared
-    else:
-        assert {"hybrid_team_control", "python3-matplotlib"} <= declared
+        assert {"pinocchio", "python3-scipy", "geometry_msgs"} <= declared
+    else:                                   # the system launch files are hybrid_team_sim's
+        assert {"hybrid_team_control", "python3-matplotlib", "launch", "launch_ros"} <= declared
 
 
 def test_msgs_package_xml_is_a_rosidl_package():

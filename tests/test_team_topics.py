@@ -127,7 +127,7 @@ def test_per_team_simulators_with_per_team_topics_agree_with_one_simulator(both_
 
 
 def test_node_set_groups_teams_per_simulator_and_counts_state_readers(tmp_path):
-    from hybrid_team_control.runtime.node_set import node_set, simulator_groups, state_readers
+    from hybrid_team_sim.node_set import node_set, simulator_groups, state_readers
     from hybrid_team_control.runtime.scenario import load_scenario
     sc = load_scenario(_scenario(tmp_path, "g", "per_team", agents_per_process=2, simulators="per_team",
                                  teams_per_simulator=2))

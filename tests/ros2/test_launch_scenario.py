@@ -25,7 +25,7 @@ from launch.launch_description_sources import PythonLaunchDescriptionSource  # n
 
 HERE = Path(__file__).resolve().parent
 SCENARIO = str(HERE.parent / "data" / "scenario_small.yaml")
-LAUNCH = str(HERE.parents[1] / "ros_ws/src/hybrid_team_control/launch/scenario.launch.py")
+LAUNCH = str(HERE.parents[1] / "ros_ws/src/hybrid_team_sim/launch/scenario.launch.py")
 BAG = f"/tmp/hybrid_team_launch_test_{os.getpid()}.mcap"
 
 

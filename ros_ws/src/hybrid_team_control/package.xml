@@ -12,8 +12,8 @@
   <!-- setup.py: setuptools (and its distutils) -->
   <buildtool_depend>python3-setuptools</buildtool_depend>
 
-  <!-- ROS 2: the rclpy backend, its parameters, the message types on the wire, the launch files
-       (launch/*.launch.py) and the ament index (hybrid_team_control.resources) -->
+  <!-- ROS 2: the rclpy backend, its parameters, the message types on the wire and the ament
+       index (hybrid_team_control.resources); the launch files are hybrid_team_sim's -->
   <exec_depend>rclpy</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
@@ -21,8 +21,6 @@
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>hybrid_team_msgs</exec_depend>
-  <exec_depend>launch</exec_depend>
-  <exec_depend>launch_ros</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
 
   <!-- Python: numerics, parameter/scenario YAML, Pinocchio (the biped model is checked against it;

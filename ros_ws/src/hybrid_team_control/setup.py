@@ -2,7 +2,7 @@
 
 Besides the Python packages, the data a run needs is installed under `share/hybrid_team_control/`
 and found at run time through the ament index or the install prefix (`hybrid_team_control.resources`):
-launch files, scenarios, the biped URDF, and the repository's `design/` folder (`paper.yaml` and the
+scenarios, the robot URDFs, and the repository's `design/` folder (`paper.yaml` and the
 certified gains `design/gains/`), so that a scenario's relative `gains: {dir: design/gains}` resolves
 against the installed share directory as it does against the repository root.
 
@@ -73,7 +73,6 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
-        ("share/" + package_name + "/launch", sorted(glob("launch/*.py"))),
         ("share/" + package_name + "/scenarios", sorted(glob("scenarios/*.yaml"))),
         ("share/" + package_name + "/urdf", sorted(glob(package_name + "/models/data/*.urdf"))),
     ],

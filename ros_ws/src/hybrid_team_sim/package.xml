@@ -15,13 +15,16 @@
   <exec_depend>hybrid_team_control</exec_depend>
   <exec_depend>hybrid_team_msgs</exec_depend>
 
-  <!-- ROS 2: the node shells on the rclpy backend, /clock, the message types it records -->
+  <!-- ROS 2: the node shells on the rclpy backend, /clock, the message types it records, the
+       system launch files (launch/*.launch.py) -->
   <exec_depend>rclpy</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
 
   <!-- Python: numerics, the compiled coupling sums (numba), scenario YAML, the report's figures -->
   <exec_depend>python3-numpy</exec_depend>

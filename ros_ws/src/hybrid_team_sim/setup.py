@@ -1,4 +1,8 @@
-"""ament_python package; also installs with plain `pip install -e` (no ROS 2 needed)."""
+"""ament_python package; also installs with plain `pip install -e` (no ROS 2 needed). Installs the
+system launch files (launch/*.launch.py) into share/hybrid_team_sim/launch: this package depends
+on every package they start."""
+from glob import glob
+
 from setuptools import find_packages, setup
 
 package_name = "hybrid_team_sim"
@@ -10,6 +14,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/launch", sorted(glob("launch/*.launch.py"))),
     ],
     install_requires=["setuptools", "numpy", "scipy", "PyYAML", "matplotlib", "hybrid_team_control"],
     zip_safe=False,

@@ -7,7 +7,6 @@
     <prefix>/share/hybrid_team_control/design/paper.yaml         the design configuration
     <prefix>/share/hybrid_team_control/design/gains/*.npz        the certified gains (and agents/)
     <prefix>/share/hybrid_team_control/urdf/biped.urdf           the biped URDF
-    <prefix>/share/hybrid_team_control/launch/*.launch.py        the launch files
     <prefix>/share/hybrid_team_msgs/msg/*.msg                    the message definitions
 
 A share directory is looked up, in this order, through
@@ -117,7 +116,7 @@ def share_dir(package: str = PACKAGE) -> Path | None:
 def source_roots() -> list:
     """When this package runs from the source checkout (`<root>/ros_ws/src/hybrid_team_control/
     hybrid_team_control`, an editable install): the package's source folder (what `share/<pkg>`
-    mirrors: scenarios/, launch/), then the folders the repository's relative data paths are written
+    mirrors: scenarios/), then the folders the repository's relative data paths are written
     against, nearest first (`ros_ws/src`, `ros_ws`, the repository root with design/). Empty for an
     installed package."""
     pkg_src = _PKG_DIR.parent

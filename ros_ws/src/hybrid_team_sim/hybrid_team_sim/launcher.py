@@ -22,7 +22,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from hybrid_team_control.runtime.node_set import RESPAWNABLE, node_set
+from .node_set import RESPAWNABLE, node_set
 from hybrid_team_control.runtime.run_identity import check_run_id, new_run_id
 from hybrid_team_control.runtime.scenario import Scenario, ScenarioError, load_scenario
 
@@ -47,7 +47,7 @@ class Proc:
 
 def node_commands(sc: Scenario, scenario_file: str, record: str | None, gain_kind: str | None = None,
                   run_id: int = 0) -> list:
-    """(name, argv, executable) of every process of the node set (runtime.node_set: the launch
+    """(name, argv, executable) of every process of the node set (node_set.py: the launch
     file's set too; the same parameters, as `--ros-args -p`)."""
     return [(n.name, [PY, "-m", n.module, *n.arguments, *n.ros_arguments()], n.executable)
             for n in node_set(sc, scenario_file, record, gain_kind, run_id=run_id)]

@@ -25,11 +25,11 @@ from hybrid_team_control.runtime.agent_topics import Inbox, Outbox
 # AgentState.status (how the agent got to the published state) and .role, from AgentState.msg
 from hybrid_team_control.runtime.messages import (STATUS_FALLBACK, STATUS_FROZEN, STATUS_HELD,
                                                   STATUS_INTEGRATED, T_CLOCK, Factory, role_code, vec)
-from hybrid_team_control.runtime.node_set import simulator_count
 from hybrid_team_control.runtime.run_identity import RunIdentity
 from hybrid_team_control.transport import qos
 
 from .fallback import SafeInput
+from .node_set import simulator_count
 from .plant import PlantSimulator
 
 

@@ -1,14 +1,16 @@
-"""The node set of a scenario, described once: used by the ROS 2 launch file
+"""The node set of a scenario, described once: used by the ROS 2 launch files of this package
 (launch/scenario.launch.py, `parameters=[spec.parameters]`) and by `hybrid-team launch`
-(hybrid_team_sim.launcher, the same parameters as `--ros-args -p name:=value`).
+(launcher.py, the same parameters as `--ros-args -p name:=value`). It lives here, in the package
+that depends on every package it starts.
 
 Light on purpose (the launch file imports it): the scenario module, no numerics beyond it."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from .run_identity import check_run_id
-from .scenario import Scenario
+from hybrid_team_control.runtime.node_parameters import PARAMETERS as CONTROL_PARAMETERS
+from hybrid_team_control.runtime.run_identity import check_run_id
+from hybrid_team_control.runtime.scenario import Scenario
 
 MODULES = {
     ("hybrid_team_sim", "plant_simulator"): "hybrid_team_sim.nodes.plant_simulator",
@@ -19,14 +21,12 @@ MODULES = {
 
 
 # The parameters each executable declares, with their typed defaults (what `ros2 param list`
-# shows; the node files declare exactly these). run_id: the node set's run (N40, run_identity.py)
+# shows; the node files declare exactly these): this package's, then hybrid_team_control's.
+# run_id: the node set's run (N40, run_identity.py)
 PARAMETERS = {
     "plant_simulator": {"scenario": "", "agents": "", "expected_readers": "1", "injected_readers": 0, "run_id": 0},
     "recorder": {"output": "", "scenario": "", "agents": "", "teams": "", "topics": "", "run_id": 0},
-    "leader_reference": {"scenario": "", "run_id": 0},
-    # extra_compute_s: an injected delay per control step, for overload tests (bench/overload.py)
-    "agent_controller": {"scenario": "", "agents": "", "agent_id": "", "gain_kind": "", "diagnostics_readers": 0,
-                         "extra_compute_s": 0.0, "run_id": 0},
+    **CONTROL_PARAMETERS,
 }
 
 

@@ -1,6 +1,6 @@
 """ROS 2 launch file: the paper's scenario (Section VI), recorded — the Docker image's default.
 
-    ros2 launch hybrid_team_control paper_scenario.launch.py [record:=paper.mcap] [gain_kind:=h2] [backend:=dds]
+    ros2 launch hybrid_team_sim paper_scenario.launch.py [record:=paper.mcap] [gain_kind:=h2] [backend:=dds]
 """
 import os
 

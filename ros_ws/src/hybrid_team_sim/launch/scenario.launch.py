@@ -1,7 +1,7 @@
 """ROS 2 launch file: the node set of a scenario YAML (the same set `hybrid-team launch` starts,
-from the same `runtime.node_set`, with the same parameters).
+from the same `hybrid_team_sim.node_set`, with the same parameters).
 
-    ros2 launch hybrid_team_control scenario.launch.py scenario:=/path/to/scenario.yaml \
+    ros2 launch hybrid_team_sim scenario.launch.py scenario:=/path/to/scenario.yaml \
         [record:=out/run.mcap] [gain_kind:=h2] [backend:=rclpy|dds] [run_id:=N]
 
 Start: there is no start signal under ros2 launch; the plant simulator steps only once every
@@ -14,7 +14,7 @@ launch restarts (respawn_delay = backoff, at most max_restarts times; the simula
 for a dead controller's agents meanwhile, N39). Run identity (N40): every node gets the same
 `run_id`, drawn afresh per launch unless given; messages of another run are dropped and counted.
 
-Light on purpose: this file and what it imports (runtime.node_set, runtime.scenario without the
+Light on purpose: this file and what it imports (hybrid_team_sim.node_set, the scenario without the
 gain check; no numba, LMI, rclpy or DDS). The gain files are checked by each node at its start.
 """
 
@@ -33,9 +33,9 @@ def default_scenario() -> str:
 
 
 def node_actions(path: str, record, gain_kind, backend: str, run_id: str = "") -> list:
-    """The launch actions of a scenario's node set: one Node per process of runtime.node_set, and
+    """The launch actions of a scenario's node set: one Node per process of node_set, and
     the handlers that end the launch (all simulators exited, or any other node exited)."""
-    from hybrid_team_control.runtime.node_set import node_set
+    from hybrid_team_sim.node_set import node_set
     from hybrid_team_control.runtime.run_identity import new_run_id
     from hybrid_team_control.runtime.scenario import load_scenario
     sc = load_scenario(path, check_gain_files=False)      # a malformed scenario is refused here

@@ -14,7 +14,7 @@ import sys
 
 
 from ..runtime.controller_host import ControllerHost
-from ..runtime.node_set import PARAMETERS
+from ..runtime.node_parameters import PARAMETERS
 from ..runtime.run_identity import check_run_id
 from ..runtime.scenario import ScenarioError, node_scenario
 from ..transport.node import node_for_main, report_published, shutdown, split_ros_args

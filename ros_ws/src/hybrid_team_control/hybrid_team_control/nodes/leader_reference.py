@@ -9,7 +9,7 @@ import sys
 
 from ..runtime.leader_reference import LeaderReference
 from ..runtime.messages import REFERENCE_QOS, T_CLOCK, T_REF, Factory, stamp_seconds
-from ..runtime.node_set import PARAMETERS
+from ..runtime.node_parameters import PARAMETERS
 from ..runtime.run_identity import check_run_id
 from ..runtime.scenario import ScenarioError, node_scenario
 from ..transport import qos

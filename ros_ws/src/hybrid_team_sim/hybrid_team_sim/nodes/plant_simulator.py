@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from hybrid_team_control.runtime.node_set import PARAMETERS
+from ..node_set import PARAMETERS
 from hybrid_team_control.runtime.run_identity import check_run_id
 from hybrid_team_control.runtime.scenario import ScenarioError, node_scenario
 from hybrid_team_control.transport.node import node_for_main, report_published, shutdown, split_ros_args

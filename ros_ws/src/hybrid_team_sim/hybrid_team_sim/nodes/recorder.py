@@ -284,7 +284,7 @@ def main(argv=None) -> int:
     from hybrid_team_control.transport.node import split_ros_args
     own, ros_args = split_ros_args(sys.argv[1:] if argv is None else argv)
     ns = build_parser().parse_args(own)
-    from hybrid_team_control.runtime.node_set import PARAMETERS
+    from ..node_set import PARAMETERS
     from hybrid_team_control.runtime.run_identity import check_run_id
     from hybrid_team_control.transport import create_node
     from hybrid_team_control.transport.node import shutdown
