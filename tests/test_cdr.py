@@ -27,12 +27,16 @@ MSG_DIR = Path(__file__).resolve().parents[1] / "ros_ws" / "src" / "hybrid_team_
 OUR_TYPES = sorted(f"hybrid_team_msgs/msg/{p.stem}" for p in MSG_DIR.glob("*.msg"))
 COMMON = ["std_msgs/msg/Header", "rosgraph_msgs/msg/Clock", "builtin_interfaces/msg/Time",
           "geometry_msgs/msg/Pose2D"]
-EXTRA = ["cdr_test_msgs/msg/Everything", "cdr_test_msgs/msg/Inner"]
+EXTRA = ["cdr_test_msgs/msg/Everything", "cdr_test_msgs/msg/Inner", "cdr_test_msgs/msg/Empty",
+         "cdr_test_msgs/msg/HasEmpty"]
 TYPES = OUR_TYPES + COMMON + EXTRA
 
 EXTRA_MSGS = {
     "geometry_msgs/msg/Pose2D.msg": "float64 x\nfloat64 y\nfloat64 theta\n",
     "cdr_test_msgs/msg/Inner.msg": "int8 a\nstring s\nfloat64 d\nuint16[<=3] small\n",
+    # no fields (like std_msgs/Empty): rosidl gives it one uint8 member
+    "cdr_test_msgs/msg/Empty.msg": "# nothing\nint32 ONLY_A_CONSTANT=1\n",
+    "cdr_test_msgs/msg/HasEmpty.msg": "Empty e\nEmpty[] es\nEmpty[2] pair\nuint8 tail\n",
     "cdr_test_msgs/msg/Everything.msg": """\
 int32 ANSWER=42
 string NAME=everything
@@ -199,6 +203,21 @@ def test_random_content_matches_cyclonedds(type_name):
 def test_defaults_match_cyclonedds():
     for t in TYPES:
         assert cdr.codec(t).encode(cdr.message_class(t)()) == idl.message_type(t)().serialize(), t
+
+
+def test_a_message_without_fields_is_one_uint8_as_rosidl_makes_it():
+    """rosidl gives a field-less message (std_msgs/Empty) the member structure_needs_at_least_one_member:
+    one byte after the CDR header; nested and in sequences it is one element each."""
+    E = cdr.message_class("cdr_test_msgs/msg/Empty")
+    assert [f.name for f in msg_defs.load("cdr_test_msgs/msg/Empty").fields] == [msg_defs.EMPTY_MEMBER]
+    assert cdr.codec("cdr_test_msgs/msg/Empty").encode(E()) == b"\x00\x01\x00\x00\x00"
+    H = cdr.message_class("cdr_test_msgs/msg/HasEmpty")
+    c = cdr.codec("cdr_test_msgs/msg/HasEmpty")
+    data = c.encode(H(es=[E(), E()], tail=7))
+    # e (1), es: pad 3, length 2, 2 bytes, pair (2), tail (1)
+    assert data[4:] == b"\x00\x00\x00\x00\x02\x00\x00\x00\x00\x00\x00\x00\x07"
+    back = c.decode(data)
+    assert len(back.es) == 2 and back.tail == 7
 
 
 def test_header_and_alignment_rules():

@@ -10,7 +10,7 @@ keyless, XCDR1 = OMG CDR as in DDS-XTypes 1.3 §7.4.1 "PLAIN_CDR"):
   * string: uint32 length including the NUL, the UTF-8 bytes, NUL;
   * sequence: uint32 count, then the elements (a primitive element type is aligned only if the
     sequence is not empty); fixed array: the elements, no count; nested struct: inline, no padding
-    of its own; an empty struct: nothing (as cyclonedds; rosidl would add a dummy uint8).
+    of its own; a .msg without fields gets the uint8 member rosidl gives it (msg_defs.EMPTY_MEMBER).
   * `serialize()` stops at the last field's last byte; `DataWriter.write` then pads the sample
     with zeros to a multiple of 4 (`encode(msg, pad=True)` does the same).
 

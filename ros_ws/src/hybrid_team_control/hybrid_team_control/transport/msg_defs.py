@@ -24,6 +24,10 @@ _TYPE = re.compile(r"^(?P<base>[a-zA-Z][a-zA-Z0-9_/]*)(?:<=(?P<strbound>\d+))?"
                    r"(?P<array>\[(?P<bounded><=)?(?P<size>\d*)\])?$")
 
 
+# the member rosidl gives a message without fields (rosidl_adapter's .msg -> .idl)
+EMPTY_MEMBER = "structure_needs_at_least_one_member"
+
+
 class MsgDefinitionError(ValueError):
     """A .msg file is missing or malformed."""
 
@@ -182,6 +186,8 @@ def parse(text: str, type_name: str, path: Path | None = None) -> MsgDef:
         fields.append(Field(name, base, is_array,
                             int(size) if (is_array and size and not bounded) else None,
                             int(size) if (is_array and bounded) else None, default))
+    if not fields:       # as rosidl does (an IDL struct needs a member): std_msgs/Empty is one uint8 on the wire
+        fields.append(Field(EMPTY_MEMBER, "uint8"))
     return MsgDef(type_name, tuple(fields), tuple(constants), text, path or Path(type_name))
 
 
