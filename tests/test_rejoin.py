@@ -66,6 +66,7 @@ def test_a_bad_policy_is_refused_naming_it(bad):
         RejoinPolicy(**bad)
 
 
+@pytest.mark.slow          # 25 s of stepping: in the full suite, not in `./run test --quick`
 def test_respawned_controllers_bring_their_agents_back_after_a_long_outage(tmp_path):
     """Team 1's controller process dies at step 50 and is respawned at step 450 (4 s of simulated
     time; the formation has moved on ~0.6 m, the agents are held, then on the safe input). The new
