@@ -1,4 +1,5 @@
-"""`hybrid-team report BAG.mcap [BAG2.mcap] --out DIR`: metrics.json, the figures and report.md.
+"""`hybrid-team report BAG.mcap [BAG2.mcap] --out DIR`: metrics.json, the figures, the animation
+(formation.mp4 or .gif, animation.py; --no-animation) and report.md.
 
     write_report(runs, out_dir, gains_by_label=None, config=None) -> dict
     main(argv) -> int          (the CLI module dispatches `hybrid-team report ...` here)
@@ -17,6 +18,7 @@ import sys
 from pathlib import Path
 from typing import Mapping
 
+from . import animation as _animation
 from . import figures as _figures
 from .metrics import DEFAULT_CONFIG, METHOD, compare_runs, compute_metrics, jsonable
 
@@ -27,6 +29,9 @@ REPORT_DEFAULTS = {
     "early_s": 10.0,                   # Figs. 9-10 show the first early_s seconds
     "team": None,                      # team of Figs. 6-13 (None: team 3 or the last team)
     "figures": None,                   # name prefixes of the figures to draw (None: all)
+    "animation": True,                 # formation.mp4 (ffmpeg on PATH) or .gif of the first run
+    "animation_fps": None,             # None: 10 (GIF) / 20 (MP4)
+    "animation_max_frames": 200,       # longer runs are subsampled in time
 }
 
 
@@ -227,7 +232,8 @@ def _coupling_note(m: dict) -> str:
     return "; ".join(f"{k}: {len(v)} agents" for k, v in srcs.items())
 
 
-def write_markdown(path: Path, runs: Mapping, metrics: dict, comparison, figs: dict, skipped: dict) -> Path:
+def write_markdown(path: Path, runs: Mapping, metrics: dict, comparison, figs: dict, skipped: dict,
+                   extra=()) -> Path:
     out = ["# Hybrid-team run report", "",
            f"Generated {_dt.datetime.now(_dt.timezone.utc).strftime('%Y-%m-%d %H:%M:%S UTC')}.", "",
            "| label | recording | time [s] | agents | truncated |", "|---|---|---|---|---|"]
@@ -246,7 +252,7 @@ def write_markdown(path: Path, runs: Mapping, metrics: dict, comparison, figs: d
         out += [f"### {f['caption']}", "", f"![{f['caption']}]({rel})", ""]
     if skipped:
         out += ["## Skipped figures", ""] + [f"- `{k}`: {v}" for k, v in skipped.items()] + [""]
-    out += ["## How the metrics were computed", ""] + [f"- **{k}**: {v}" for k, v in METHOD.items()]
+    out += list(extra) + ["## How the metrics were computed", ""] + [f"- **{k}**: {v}" for k, v in METHOD.items()]
     path.write_text("\n".join(out) + "\n", encoding="utf-8")
     return path
 
@@ -262,7 +268,7 @@ def write_report(runs: Mapping, out_dir, gains_by_label: Mapping | None = None,
     the labels "hinf" and "h2" are both present.
 
     Returns {"out_dir", "metrics_json", "report_md", "bag_json": [...], "figures": {...},
-    "skipped": {...}, "metrics": {label: ...}, "comparison": ... or None}.
+    "skipped": {...}, "metrics": {label: ...}, "comparison": ... or None, "animation": ... or None}.
     """
     if not runs:
         raise ValueError("write_report: no runs")
@@ -295,8 +301,11 @@ def write_report(runs: Mapping, out_dir, gains_by_label: Mapping | None = None,
     fig = _figures.make_figures(runs, out_dir, snapshots=rcfg["snapshots"], obstacles=obstacles,
                                 step_window=step, early_s=float(rcfg["early_s"]), team=rcfg["team"],
                                 progress=lambda msg: progress("  " + msg), only=rcfg["figures"])
+    anim = _animation.report_animation(runs, out_dir, rcfg, obstacles, mcfg.get("hitch_length"),
+                                       progress=lambda msg: progress("  " + msg))
     doc = jsonable({"generated": _dt.datetime.now(_dt.timezone.utc).isoformat(), "runs": metrics,
-                    "comparison": comparison, "figures": fig["figures"], "skipped_figures": fig["skipped"]})
+                    "comparison": comparison, "figures": fig["figures"], "skipped_figures": fig["skipped"],
+                    "animation": anim})
     mj = out_dir / "metrics.json"
     mj.write_text(json.dumps(doc, indent=2, ensure_ascii=False), encoding="utf-8")
     progress(f"wrote {mj}")
@@ -314,10 +323,12 @@ def write_report(runs: Mapping, out_dir, gains_by_label: Mapping | None = None,
                 progress(f"wrote {target}")
             except OSError as exc:
                 progress(f"could not write {target}: {exc}")
-    md = write_markdown(out_dir / "report.md", runs, metrics, comparison, fig["figures"], fig["skipped"])
+    md = write_markdown(out_dir / "report.md", runs, metrics, comparison, fig["figures"], fig["skipped"],
+                        _animation.foxglove_note(runs, anim, out_dir))
     progress(f"wrote {md}")
     return {"out_dir": str(out_dir), "metrics_json": str(mj), "report_md": str(md), "bag_json": bag_json,
-            "figures": fig["figures"], "skipped": fig["skipped"], "metrics": metrics, "comparison": comparison}
+            "figures": fig["figures"], "skipped": fig["skipped"], "metrics": metrics, "comparison": comparison,
+            "animation": anim}
 
 
 # ----------------------------------------------------------------------------- CLI
@@ -338,6 +349,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--figures", nargs="+", default=None, metavar="PREFIX",
                    help="draw only the figures whose names start with these (e.g. fig05 step) [all]")
     p.add_argument("--no-bag-json", action="store_true", help="do not write <bag>.metrics.json beside the MCAP")
+    p.add_argument("--no-animation", action="store_true", help="do not write formation.mp4 / formation.gif")
     return p
 
 
@@ -383,6 +395,8 @@ def main(argv=None) -> int:
             config["figures"] = list(args.figures)
         if args.no_bag_json:
             config["json_next_to_bag"] = False
+        if args.no_animation:
+            config["animation"] = False
         split_config(config)                       # unknown keys fail before any loading
         loaded = []
         for bag in args.bags:
