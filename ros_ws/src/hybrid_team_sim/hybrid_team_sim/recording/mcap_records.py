@@ -1,7 +1,7 @@
 """The MCAP file itself, read without decoding a message (used by recording/bag.py): is it an MCAP
 file and complete (footer) or truncated; the info types (BagInfo, TopicInfo); the record-by-record
 scan of a truncated file (chunks CRC-checked, the torn tail dropped); the raw message bytes by
-channel, from the chunk index of a complete file or from the scan (`_read_raw`)."""
+channel, from one scan of the file's records (`_read_raw`)."""
 from __future__ import annotations
 
 import io
@@ -127,7 +127,8 @@ def _walk_records(data: bytes, out, record) -> None:
             if record(opcode, body_start, body_end):
                 return
         except Exception as exc:        # a complete-length but corrupt record: stop there
-            out.torn, out.problem = 1, f"corrupt record (opcode 0x{opcode:02x}) at byte {pos}: {exc}"
+            kind = "chunk" if opcode == 0x06 else f"record (opcode 0x{opcode:02x})"
+            out.torn, out.problem = 1, f"corrupt {kind} at byte {pos}: {exc}"
             return
         pos = body_end
 
@@ -179,7 +180,6 @@ def _scan(p: Path) -> _Scan:
 # ----------------------------------------------------------------------------------------------
 DECODERS = ("codec", "rosbags")
 _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_FOOTER, _OP_METADATA = 0x03, 0x04, 0x05, 0x06, 0x02, 0x0C
-_OP_CHUNK_INDEX, _OP_METADATA_INDEX = 0x08, 0x0D
 _U64 = struct.Struct("<Q").unpack_from
 _MSG_HEAD = struct.Struct("<HIQQ").unpack_from         # channel_id, sequence, log_time, publish_time
 _CHUNK_HEAD = struct.Struct("<QQQII").unpack_from      # start, end, uncompressed size, crc, len(compression)
@@ -325,81 +325,13 @@ def _raw_scan(p: Path) -> _Raw:
     return out
 
 
-def _summary_records(p: Path, f, raw: _Raw) -> list:
-    """Schemas, channels and metadata (through the metadata index) of a complete file from its
-    summary section, as mcap's reader reads them (record by record up to the footer) into `raw`.
-    Returns the chunk index entries [(chunk start, chunk length)]."""
-    size = f.seek(0, 2)
-    footer_pos = size - 8 - _FOOTER_LEN
-    f.seek(footer_pos)
-    _, _, summary_start, _, _ = struct.unpack("<BQQQI", f.read(_FOOTER_LEN))
-    if summary_start == 0:
-        raise BagError(f"{p}: MCAP file has a footer but no summary")
-    if not 8 <= summary_start <= footer_pos:
-        raise ValueError(f"summary offset {summary_start} outside the file")
-    f.seek(summary_start)
-    data = f.read(footer_pos - summary_start)
-    chunks, metadata_at = [], []
-    pos = 0
-    while pos < len(data):
-        op, length = _REC_HEAD(data, pos)
-        b, pos = pos + 9, pos + 9 + length
-        if pos > len(data):
-            raise ValueError("summary record cut off")
-        if op in (_OP_SCHEMA, _OP_CHANNEL):
-            _small_record(op, data[b:pos], raw)
-        elif op == _OP_CHUNK_INDEX:
-            chunks.append(struct.unpack_from("<QQ", data, b + 16))    # chunk start offset, length
-        elif op == _OP_METADATA_INDEX:
-            metadata_at.append(struct.unpack_from("<QQ", data, b))
-    for offset, length in metadata_at:
-        f.seek(offset)
-        rec = f.read(length)
-        if len(rec) < 9 or rec[0] != _OP_METADATA:
-            raise ValueError(f"no metadata record at byte {offset}")
-        (n,) = _U64(rec, 1)
-        _small_record(_OP_METADATA, rec[9:9 + n], raw)
-    return chunks
-
-
-def _raw_complete(p: Path) -> _Raw:
-    """Raw messages of a complete file: schemas, channels, metadata and the chunk index from the
-    summary (as rosbags and mcap read them), the chunks read in file order."""
-    raw = _Raw()
-    with p.open("rb") as f:
-        try:
-            chunks = _summary_records(p, f, raw)
-        except BagError:
-            raise
-        except Exception as exc:
-            raise BagError(f"{p}: cannot read the MCAP summary: {exc}") from exc
-        if not chunks:                                # unchunked: every record of the file
-            scan = _raw_scan(p)
-            if scan.torn:
-                raise BagError(f"{p}: {scan.problem}")
-            scan.schemas.update(raw.schemas)
-            scan.channels.update(raw.channels)
-            scan.metadata.update(raw.metadata)
-            return scan
-        order = 0
-        for start, clen in sorted(chunks):
-            f.seek(start)
-            rec = f.read(clen)
-            try:
-                if len(rec) < 9 or rec[0] != _OP_CHUNK:
-                    raise ValueError("no chunk record at the indexed offset")
-                (length,) = _U64(rec, 1)
-                if 9 + length > len(rec):
-                    raise ValueError("chunk record shorter than its length")
-                order = _chunk_records(rec, 9, 9 + length, raw, order)
-            except Exception as exc:
-                raise BagError(f"{p}: corrupt chunk at byte {start}: {exc}") from exc
-    return raw
-
-
 def _read_raw(p: Path, complete: bool) -> tuple:
-    """(_Raw, metadata) of a file."""
-    raw = _raw_complete(p) if complete else _raw_scan(p)
+    """(_Raw, metadata) of a file, from one record-by-record scan (bench/mcap_read.py: faster than
+    reading the chunk index and than mcap's readers, which raise on a truncated file; N42). A
+    complete file (with its footer) whose scan stops before the footer is corrupt: a BagError."""
+    raw = _raw_scan(p)
+    if complete and raw.torn:
+        raise BagError(f"{p}: {raw.problem} (before the footer: the file is corrupt, not cut off)")
     return raw, raw.metadata
 
 
