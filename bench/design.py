@@ -122,9 +122,8 @@ def run_ours(config: Path, agents, kinds) -> dict:
                            min_eig_W=float(a["cert_min_eig_W"]), imposed=int(len(a["vertices_imposed"])),
                            lam=float(a["lambda_h2"]))
         res[agent_type] = r
-    cpl = cfg["cutting_planes"]
-    res["_cp"] = (bool(cpl), (cpl or {}).get("n_init", 4) if isinstance(cpl, dict) else 4,
-                  (cpl or {}).get("add_per_round", 4) if isinstance(cpl, dict) else 4)
+    cp = cfg.cutting_planes.solver_options()
+    res["_cp"] = (cp["cutting_planes"], cp.get("n_init", 4), cp.get("add_per_round", 4))
     return res
 
 

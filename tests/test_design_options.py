@@ -15,7 +15,7 @@ def _cfg(tmp_path, agents, **top):
     base = yaml.safe_load(open("design/paper.yaml"))
     cfg = {"version": 1, "reference_rate": 10.0, "rho": 6.5, "solver": "CVXOPT", "margin": 1e-3,
            "model_error": "zero", "lemma_rows": "matched", "coupling": base["coupling"],
-           "agents": {}, "roster": {"teams": 1, "followers_per_team": 1}}
+           "agents": {}}
     for kind, extra in agents.items():
         a = {k: base["agents"][kind][k] for k in ("model", "coupled_agents", "weights")}
         a.update(extra)

@@ -1,5 +1,6 @@
 """The offline design pipeline end to end on a reduced configuration, the artifacts, verify-gains
 and the run-time PDC law (69)."""
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -7,6 +8,7 @@ import pytest
 import yaml
 
 from hybrid_team_control.design import lmi, pipeline
+from hybrid_team_control.design.design_config import TpOptions
 from hybrid_team_control.control.pdc import PDCLaw, StaleGains
 from hybrid_team_control.models.tractor_trailer import TractorTrailer
 
@@ -96,6 +98,11 @@ def test_estimated_model_error_makes_this_design_infeasible_with_a_clear_error(t
     (lambda c: c["agents"]["leader"]["scheduling"][0].update(index=99), "outside the error state"),
     (lambda c: c.update(model_error="maybe"), "model_error"),
     (lambda c: c.update(lemma_rows="some"), "lemma_rows"),
+    (lambda c: c.update(h2={"x0": [0.1, 0.1]}), "h2: unknown key 'x0'"),
+    (lambda c: c.update(tp={"max_rank": 0}), "tp.max_rank"),
+    (lambda c: c["agents"]["leader"].update(coupled_agents=0), "coupled_agents: expected an integer >= 1"),
+    (lambda c: c["agents"]["leader"].update(region=[{"name": "v", "index": 4, "range": [0, 1]}]),
+     "region: an index is scheduled twice"),
 ])
 def test_bad_design_configuration(tmp_path, edit, message):
     cfg = yaml.safe_load(SMALL.read_text())
@@ -105,6 +112,22 @@ def test_bad_design_configuration(tmp_path, edit, message):
     with pytest.raises(ValueError, match=message):
         agent = pipeline.build_agent("leader", pipeline.load_design(path))
         del agent
+
+
+def test_design_file_is_read_into_frozen_sections_with_their_defaults():
+    cfg = pipeline.load_design(SMALL)
+    assert cfg.text == SMALL.read_text() and cfg.path == str(SMALL)
+    assert (cfg.reference_rate, cfg.rho, cfg.solver, cfg.margin) == (10.0, 6.5, "CLARABEL", 1e-3)
+    assert cfg.tp == TpOptions("cno", 1e-6, None) and cfg.h2.initial_position_error == (0.5, 0.5)
+    assert cfg.cutting_planes.solver_options() == {"cutting_planes": False} and cfg.lemma_rows == "all"
+    leader = cfg.agent("leader")
+    assert cfg.agent_types == ["leader"] and leader.model_error == cfg.model_error == "zero"
+    assert (leader.region, leader.lmi_exclude, leader.max_gain, leader.model_error_coordinates) == ((), (), None, None)
+    assert [(c.index, c.points) for c in leader.scheduling] == [(4, 2), (11, 3), (13, 2)]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.rho = 1.0
+    with pytest.raises(ValueError, match="no 'follower' design"):
+        cfg.agent("follower")
 
 
 def test_missing_gain_file_is_a_clear_error(tmp_path):

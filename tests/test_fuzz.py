@@ -124,7 +124,7 @@ def test_generated_design_files_are_read_or_refused_naming_the_file(ops):
             except ValueError as exc:
                 assert str(p) in str(exc), str(exc)
                 return
-    assert _finite_numbers({k: v for k, v in out.items() if not k.startswith("_")})
+    assert _finite_numbers(dataclasses.asdict(out))
 
 
 ARRAYS = load_artifact(GAIN)

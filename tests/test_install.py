@@ -162,8 +162,7 @@ def _guard_log(inst: Install) -> list:
 
 def test_installed_layout_refers_nowhere_back(installed):
     share = installed.share / "hybrid_team_control"
-    for rel in ("package.xml", "scenarios/paper.yaml", "urdf/biped.urdf", "design/paper.yaml",
-                "design/gains/agents/team1_leader.yaml"):
+    for rel in ("package.xml", "scenarios/paper.yaml", "urdf/biped.urdf", "design/paper.yaml"):
         assert (share / rel).is_file(), rel
     for rel in ("package.xml", "launch/paper_scenario.launch.py", "launch/scenario.launch.py"):
         assert (installed.share / "hybrid_team_sim" / rel).is_file(), rel

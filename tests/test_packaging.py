@@ -228,8 +228,6 @@ def test_colcon_build_installs_the_data_under_share(workspace):
     assert (share / "design" / "paper.yaml").read_bytes() == (REPO / "design/paper.yaml").read_bytes()
     for name in GAINS:
         assert filecmp.cmp(share / "design" / "gains" / name, REPO / "design" / "gains" / name, shallow=False), name
-    assert sorted(p.name for p in (share / "design/gains/agents").iterdir()) == \
-        sorted(p.name for p in (REPO / "design/gains/agents").iterdir())
     # the package data the models load through importlib.resources
     site = install / "hybrid_team_control" / "lib" / PYVER / "site-packages" / "hybrid_team_control"
     for rel in ("models/data/biped.yaml", "models/data/tractor_trailer.yaml", "models/data/biped.urdf",

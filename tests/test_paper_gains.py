@@ -2,7 +2,6 @@
 they belong to the package's nominal models, to the committed design file, and their certificates
 hold when re-evaluated with numpy from the stored arrays alone (no solver, no lmi.py helpers)."""
 import dataclasses
-import hashlib
 from pathlib import Path
 
 import numpy as np
@@ -52,19 +51,6 @@ def test_artifacts_come_from_the_committed_design_file(artifacts):
         assert str(a["agent_type"]) == agent and str(a["design_kind"]) == kind
         assert float(a["rho"]) == (cfg["rho"] if kind == "hinf" else np.inf)
         assert np.array_equal(a["sched_indices"], [it["index"] for it in cfg["agents"][agent]["scheduling"]])
-
-
-def test_roster_files_reference_the_committed_artifacts():
-    digests = {name: hashlib.sha256((GAINS / name).read_bytes()).hexdigest() for name in ARTIFACTS}
-    roster = sorted((GAINS / "agents").glob("*.yaml"))
-    assert len(roster) == 3 * (1 + 6)                          # 3 teams x (1 leader + 6 followers)
-    for p in roster:
-        doc = yaml.safe_load(p.read_text())
-        assert doc["agent_type"] == ("leader" if p.stem.endswith("leader") else "follower")
-        for kind in ("hinf", "h2"):
-            ref = doc["gains"][kind]
-            name = Path(ref["file"]).name
-            assert name == f"{doc['agent_type']}_{kind}.npz" and ref["sha256"] == digests[name], p.name
 
 
 # ----------------------------------------------------------------------------- (b) certificates
@@ -172,6 +158,7 @@ def test_controller_refuses_gains_of_another_model(agent):
     (lambda c: c.update(cutting_planes={"n_init": 0}), "cutting_planes"),
     (lambda c: c.update(cutting_planes={"rounds": 3}), "cutting_planes"),
     (lambda c: c.update(cutting_planes="yes"), "cutting_planes"),
+    (lambda c: c.update(roster={"teams": 3, "followers_per_team": 6}), r"roster: removed \(.*never read at run time"),
 ])
 def test_bad_options_of_the_paper_design_are_refused(tmp_path, edit, message):
     from hybrid_team_control.design import pipeline
@@ -186,10 +173,10 @@ def test_bad_options_of_the_paper_design_are_refused(tmp_path, edit, message):
 def test_per_agent_options_default_to_the_top_level_ones(tmp_path):
     from hybrid_team_control.design import pipeline
     cfg = pipeline.load_design(DESIGN)
-    assert cfg["agents"]["leader"]["model_error"] == "estimate" == cfg["model_error"]
-    assert cfg["agents"]["follower"]["model_error"] == "zero"
-    assert cfg["agents"]["follower"]["lemma_rows"] == cfg["lemma_rows"] == "matched"
-    assert cfg["agents"]["follower"]["model_error_coordinates"] is None
+    assert cfg.agent("leader").model_error == "estimate" == cfg.model_error
+    assert cfg.agent("follower").model_error == "zero"
+    assert cfg.agent("follower").lemma_rows == cfg.lemma_rows == "matched"
+    assert cfg.agent("follower").model_error_coordinates is None
 
 
 def test_follower_certificates_cover_the_gait_position_correction():

@@ -26,4 +26,3 @@ agents:
     region: []
     lmi_exclude: [9, 10, 11, 12, 13, 14, 15, 16]
     max_gain: 100.0
-roster: {teams: 1, followers_per_team: 1}

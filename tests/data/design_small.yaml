@@ -21,4 +21,3 @@ agents:
       - {name: "v_d0", index: 4, range: [0.2, 0.3], points: 2}
       - {name: "phi~1", index: 11, range: [-0.1, 0.1], points: 3}
       - {name: "v~", index: 13, range: [-0.02, 0.02], points: 2}
-roster: {teams: 1, followers_per_team: 0}

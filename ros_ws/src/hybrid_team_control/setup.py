@@ -47,7 +47,6 @@ def design_files() -> list:
         (share, [os.path.join(d, "paper.yaml")]),
         (share + "/gains", sorted(glob(os.path.join(d, "gains", "*.npz"))
                                   + glob(os.path.join(d, "gains", "README.md")))),
-        (share + "/gains/agents", sorted(glob(os.path.join(d, "gains", "agents", "*.yaml")))),
     ]
 
 

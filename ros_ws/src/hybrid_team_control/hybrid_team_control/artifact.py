@@ -83,7 +83,11 @@ class DesignContract:
 
     @classmethod
     def of(cls, arrays: dict, where: str = "gain artifact") -> "DesignContract":
-        """From the arrays of `load_artifact` (the design configuration stored in `config_yaml`)."""
+        """From the arrays of `load_artifact` (the design configuration stored in `config_yaml`).
+
+        Only the keys of the contract are read, with yaml, not through design/design_config.py: a
+        controller process imports nothing of design/ (tests/test_artifact_contract.py), and an
+        artifact designed from an older file (e.g. one with the removed `roster` key) still runs."""
         import yaml
         try:
             cfg = yaml.safe_load(str(arrays["config_yaml"]))

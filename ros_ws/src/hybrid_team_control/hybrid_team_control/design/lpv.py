@@ -13,6 +13,8 @@ from typing import Callable
 
 import numpy as np
 
+from .design_config import ScheduledCoordinate, distinct_indices
+
 
 def numerical_jacobian(fun: Callable[[np.ndarray], np.ndarray], x: np.ndarray, h: float = 1e-6) -> np.ndarray:
     """Central differences, one column per coordinate of x."""
@@ -60,33 +62,18 @@ class SchedulingBox:
 
     @classmethod
     def from_config(cls, items: list, nominal: np.ndarray, where: str) -> "SchedulingBox":
-        names, idx, lo, hi, pts, minus = [], [], [], [], [], []
-        for k, item in enumerate(items):
-            if not isinstance(item, dict) or not ({"name", "index", "range", "points"} <= set(item)
-                                                   <= {"name", "index", "range", "points", "minus_index"}):
-                raise ValueError(f"{where}[{k}]: expected keys name, index, range, points [, minus_index]")
-            i = int(item["index"])
-            mi = int(item.get("minus_index", -1))
-            if mi >= nominal.size or mi == i:
-                raise ValueError(f"{where}[{k}].minus_index: {mi} is not another coordinate of e")
-            minus.append(mi)
-            if not 0 <= i < nominal.size:
-                raise ValueError(f"{where}[{k}].index: {i} outside the error state (size {nominal.size})")
-            a, b = (float(v) for v in item["range"])
-            if not (np.isfinite(a) and np.isfinite(b) and a < b):
-                raise ValueError(f"{where}[{k}].range: need finite lower < upper, got {item['range']}")
-            n = int(item["points"])
-            if n < 2:
-                raise ValueError(f"{where}[{k}].points: need >= 2")
-            names.append(str(item["name"]))
-            idx.append(i)
-            lo.append(a)
-            hi.append(b)
-            pts.append(n)
-        if len(set(idx)) != len(idx):
-            raise ValueError(f"{where}: an index is scheduled twice")
-        return cls(names, np.array(idx), np.array(lo), np.array(hi), np.array(pts), nominal.astype(float),
-                   np.array(minus))
+        """From the mappings of a design YAML's `scheduling` list (design_config.ScheduledCoordinate)."""
+        return cls.from_items([ScheduledCoordinate.parse(item, f"{where}[{k}]", nominal.size)
+                               for k, item in enumerate(items)], nominal, where)
+
+    @classmethod
+    def from_items(cls, items, nominal: np.ndarray, where: str) -> "SchedulingBox":
+        """From validated ScheduledCoordinate items (indices into `nominal`, the error state)."""
+        distinct_indices(items, where)
+        return cls([it.name for it in items], np.array([it.index for it in items]),
+                   np.array([it.lower for it in items]), np.array([it.upper for it in items]),
+                   np.array([it.points for it in items]), nominal.astype(float),
+                   np.array([it.minus_index for it in items]))
 
 
 @dataclass

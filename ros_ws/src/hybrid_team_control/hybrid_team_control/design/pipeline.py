@@ -4,14 +4,13 @@
     -> H-infinity LMIs (76) and H2 LMIs (78)-(80) -> certificate re-checked with numpy -> .npz
 
 Agents of the same kind and parameters share one design (decentralized: the LMIs of different
-agents are independent); `write_roster` writes one small per-agent file referencing it.
-The artifact layout is documented in design/gains/README.md.
+agents are independent). The design YAML is read into design_config.DesignConfig (`load_design`);
+the artifact layout is documented in design/gains/README.md.
 """
 from __future__ import annotations
 
 import datetime as _dt
 import json
-import math
 import platform
 import sys
 import time
@@ -19,147 +18,20 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from ..models.biped import S5, Biped
-from ..models.params import load_biped, load_tractor_trailer, load_yaml
+from ..models.params import load_biped, load_tractor_trailer
 from ..models.tractor_trailer import TractorTrailer
-from ..models.validation import require_keys
 from ..artifact import FORMAT_VERSION as ARTIFACT_FORMAT_VERSION
 from ..artifact import artifact_name, load_artifact, write_artifact
 from ..control.error_system import FollowerErrorSystem, LeaderErrorSystem, default_reference_matrices
 from . import lmi, tp_model
+from .design_config import AgentConfig, DesignConfig, load_design
 from .lpv import AgentLPV, SchedulingBox, coupling_bound, estimate_model_error
-
-DESIGN_YAML_VERSION = 1      # the design YAML's `version`
-TOP_KEYS = ["version", "reference_rate", "rho", "solver", "margin", "coupling", "agents", "tp", "h2", "roster",
-            "model_error", "lemma_rows", "cutting_planes"]
-# model_error and lemma_rows per agent type default to the top-level values; model_error_coordinates
-# (where Delta F acts, N20) to every coordinate of the region
-AGENT_KEYS = ["model", "coupled_agents", "weights", "scheduling", "region", "lmi_exclude", "max_gain",
-              "model_error", "lemma_rows", "model_error_coordinates"]
 
 
 def _log(msg: str) -> None:
     print(f"[design] {msg}", file=sys.stderr, flush=True)
-
-
-# ----------------------------------------------------------------------------- configuration
-def load_design(path: str | Path) -> dict:
-    """Read and validate a design YAML; every problem is a ValueError naming the file (and the key
-    where a check names it; a value of the wrong kind that no check names is refused as malformed)."""
-    path = Path(path)
-    cfg = load_yaml(path)
-    if not isinstance(cfg, dict):
-        raise ValueError(f"{path}: expected a mapping at the top level")
-    try:
-        _validate_design(cfg, path)
-    except ValueError as exc:
-        if str(path) in str(exc):
-            raise
-        raise ValueError(f"{path}: malformed value ({exc})") from None
-    except (TypeError, KeyError, IndexError, AttributeError, OverflowError) as exc:
-        raise ValueError(f"{path}: malformed value ({type(exc).__name__}: {exc})") from None
-    bad = _first_non_finite(cfg)
-    if bad is not None:
-        raise ValueError(f"{path}: {bad}: expected a finite number")
-    cfg["_path"] = str(path)
-    cfg["_text"] = path.read_text()
-    return cfg
-
-
-def _first_non_finite(d, where: str = ""):
-    """The key path of the first NaN/Inf (or |x| > 1e12) number in a nested config, else None."""
-    if isinstance(d, bool):
-        return None
-    if isinstance(d, (int, float)):
-        return None if math.isfinite(d) and abs(d) <= 1e12 else (where or "value")
-    items = d.items() if isinstance(d, dict) else enumerate(d) if isinstance(d, list) else ()
-    for k, v in items:
-        bad = _first_non_finite(v, f"{where}.{k}" if where and isinstance(k, str) else
-                                f"{where}[{k}]" if where else str(k))
-        if bad is not None:
-            return bad
-    return None
-
-
-def _validate_design(cfg: dict, path: Path) -> None:
-    cfg.setdefault("tp", {})
-    cfg.setdefault("h2", {})
-    cfg.setdefault("roster", {"teams": 3, "followers_per_team": 6})
-    cfg.setdefault("model_error", "estimate")
-    cfg.setdefault("lemma_rows", "all")
-    cfg.setdefault("cutting_planes", False)
-    require_keys(cfg, TOP_KEYS, str(path))
-    if cfg["version"] != DESIGN_YAML_VERSION:
-        raise ValueError(f"{path}: version: expected {DESIGN_YAML_VERSION}, got {cfg['version']!r}")
-    require_keys(cfg["coupling"], ["gain", "state_bound_leader", "state_bound_follower_position"], f"{path}: coupling")
-    if not isinstance(cfg["agents"], dict) or not cfg["agents"]:
-        raise ValueError(f"{path}: agents: expected a mapping of agent types")
-    for kind, acfg in cfg["agents"].items():
-        if kind not in ("leader", "follower"):
-            raise ValueError(f"{path}: agents: unknown agent type '{kind}' (leader, follower)")
-        acfg.setdefault("region", [])
-        acfg.setdefault("lmi_exclude", [])
-        acfg.setdefault("max_gain", None)
-        acfg.setdefault("model_error", cfg["model_error"])
-        acfg.setdefault("lemma_rows", cfg["lemma_rows"])
-        acfg.setdefault("model_error_coordinates", None)
-        mg = acfg["max_gain"]
-        if mg is not None and not (isinstance(mg, (int, float)) and not isinstance(mg, bool) and mg > 0):
-            raise ValueError(f"{path}: agents.{kind}.max_gain: expected a number > 0 (bound on ||K_k||, N21) or null")
-        require_keys(acfg, AGENT_KEYS, f"{path}: agents.{kind}")
-        _check_model_error_options(acfg, 15 if kind == "leader" else 36, f"{path}: agents.{kind}")
-        n_q1, n_q2, n_r = (4, 2, 2) if kind == "leader" else (12, 3, 12)
-        w = acfg["weights"]
-        require_keys(w, ["Q1", "Q2", "R"], f"{path}: agents.{kind}.weights")
-        for key, size in (("Q1", n_q1), ("Q2", n_q2), ("R", n_r)):
-            arr = np.asarray(w[key], float)
-            if arr.shape != (size,) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
-                raise ValueError(f"{path}: agents.{kind}.weights.{key}: expected {size} finite entries >= 0")
-        if np.any(np.asarray(w["R"], float) <= 0):
-            raise ValueError(f"{path}: agents.{kind}.weights.R: must be positive definite")
-        n_e = 15 if kind == "leader" else 36
-        ex = acfg.get("lmi_exclude", [])
-        if (not isinstance(ex, list) or not all(isinstance(i, int) and not isinstance(i, bool) for i in ex)
-                or len(set(ex)) != len(ex) or any(not 9 <= i < n_e for i in ex)):
-            raise ValueError(f"{path}: agents.{kind}.lmi_exclude: expected distinct error-state indices in "
-                             f"9..{n_e - 1} (coordinates treated as scheduling parameters, N20)")
-    for key in ("rho", "margin", "reference_rate"):
-        if not (isinstance(cfg[key], (int, float)) and cfg[key] > 0):
-            raise ValueError(f"{path}: {key}: expected a number > 0")
-    _check_model_error_options(cfg, None, str(path))
-    cpl = cfg["cutting_planes"]
-    if isinstance(cpl, dict):
-        bad = set(cpl) - {"n_init", "add_per_round"}
-        if bad or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in cpl.values()):
-            raise ValueError(f"{path}: cutting_planes: expected true, false or {{n_init: int >= 1, "
-                             f"add_per_round: int >= 1}}, got {cpl!r}")
-    elif not isinstance(cpl, bool):
-        raise ValueError(f"{path}: cutting_planes: expected true, false or {{n_init, add_per_round}}")
-    if cfg["solver"] not in ("SCS", "CLARABEL", "CVXOPT", "auto"):
-        raise ValueError(f"{path}: solver: expected SCS, CLARABEL or CVXOPT, got {cfg['solver']!r}")
-    if not isinstance(cfg["tp"], dict):
-        raise ValueError(f"{path}: tp: expected a mapping")
-    unknown = set(cfg["tp"]) - {"hull", "sv_tol", "max_rank"}
-    if unknown:
-        raise ValueError(f"{path}: tp: unknown key '{sorted(unknown)[0]}'")
-
-
-def _check_model_error_options(c: dict, n: int | None, where: str) -> None:
-    if c["model_error"] not in ("estimate", "zero"):
-        raise ValueError(f"{where}: model_error: expected 'estimate' (Assumption IV.1 bounds from the "
-                         f"nominal-vs-true difference) or 'zero' (nominal design), got {c['model_error']!r}")
-    if c["lemma_rows"] not in ("all", "matched"):
-        raise ValueError(f"{where}: lemma_rows: expected 'all' (2I of (76) as printed) or 'matched' "
-                         f"(2 g g^T: Delta f~, Delta g~ act on the velocity rows only, N18)")
-    coords = c.get("model_error_coordinates")
-    if n is not None and coords is not None:
-        if (not isinstance(coords, list) or not coords
-                or not all(isinstance(i, int) and not isinstance(i, bool) and 0 <= i < n for i in coords)
-                or len(set(coords)) != len(coords)):
-            raise ValueError(f"{where}: model_error_coordinates: expected a list of distinct error-state "
-                             f"indices (0..{n - 1}) that Delta F acts on (N20), got {coords!r}")
 
 
 @dataclass
@@ -199,58 +71,51 @@ class AgentDesign:
     lmi_states: np.ndarray  # error-state coordinates of the LMI state (the rest are parameters, N20)
 
 
-def build_agent(kind: str, cfg: dict) -> AgentDesign:
-    acfg = cfg["agents"][kind]
-    A_r, B_r = default_reference_matrices(float(cfg["reference_rate"]))
-    gain = float(cfg["coupling"]["gain"])
-    n_other = int(acfg["coupled_agents"])
-    w = acfg["weights"]
-    where = f"{cfg['_path']}: agents.{kind}"
+def build_agent(kind: str, cfg: DesignConfig) -> AgentDesign:
+    acfg = cfg.agent(kind)
+    A_r, B_r = default_reference_matrices(cfg.reference_rate)
+    gain = cfg.coupling.gain
+    n_other = acfg.coupled_agents
+    w = acfg.weights
+    where = f"{cfg.path}: agents.{kind}"
     if kind == "leader":
         nominal, true = TractorTrailer(load_tractor_trailer()), TractorTrailer(load_tractor_trailer(true_plant=True))
         es = LeaderErrorSystem(nominal, A_r, B_r, n_other=n_other)
-        Qt = np.diag(np.r_[np.zeros(9), np.asarray(w["Q1"], float), np.asarray(w["Q2"], float)])
+        Qt = np.diag(np.r_[np.zeros(9), np.asarray(w.Q1, float), np.asarray(w.Q2, float)])
         D = es.disturbance_matrix(np.zeros(15))      # D D^T does not depend on the heading (S8 S8^T = I)
-        xb = np.asarray(cfg["coupling"]["state_bound_leader"], float)
-        if xb.shape != (6,):
-            raise ValueError(f"{cfg['_path']}: coupling.state_bound_leader: expected 6 entries")
-        xb = xb.copy()
+        xb = np.asarray(cfg.coupling.state_bound_leader, float)
         xb[:2] = xb[:2].max()                      # the rotation T mixes the position entries
         Am = np.hstack([coupling_bound(15, slice(9, 15), np.eye(6), xb, gain, 1)] * n_other)
         nominal_e = np.zeros(15)
         e0 = np.zeros(15)
-        e0[9:11] = cfg["h2"].get("initial_position_error", [0.5, 0.5])
+        e0[9:11] = cfg.h2.initial_position_error
         model_hash = nominal.model_hash
     else:
         nominal, true = Biped(load_biped()), Biped(load_biped(true_plant=True))
         es = FollowerErrorSystem(nominal, A_r, B_r, n_other=n_other)
-        Qt = np.diag(np.r_[np.zeros(9), np.asarray(w["Q1"], float), np.asarray(w["Q2"], float), np.zeros(12)])
+        Qt = np.diag(np.r_[np.zeros(9), np.asarray(w.Q1, float), np.asarray(w.Q2, float), np.zeros(12)])
         D = es.disturbance_matrix()
-        pos = np.asarray(cfg["coupling"]["state_bound_follower_position"], float)
-        if pos.shape != (3,):
-            raise ValueError(f"{cfg['_path']}: coupling.state_bound_follower_position: expected 3 entries")
-        pos = pos.copy()
+        pos = np.asarray(cfg.coupling.state_bound_follower_position, float)
         pos[:2] = pos[:2].max()                    # T_R mixes the position entries (N19)
         q_bound = np.abs(nominal.params.standing_posture) + 0.5
         # |V_h| over the region (at least 0.5): the coupling term scales with it (N17)
         vh_bound = np.full(12, 0.5)
-        for item in list(acfg["scheduling"]) + list(acfg["region"]):
-            i = int(item["index"]) - 24
+        for item in acfg.scheduling + acfg.region:
+            i = item.index - 24
             if 0 <= i < 12:
-                vh_bound[i] = max(vh_bound[i], *np.abs(np.asarray(item["range"], float)))
+                vh_bound[i] = max(vh_bound[i], abs(item.lower), abs(item.upper))
         S10 = np.eye(27)
         S10[:12, :12] = S5
         Am = np.hstack([coupling_bound(36, slice(9, 36), S10, np.r_[q_bound, pos, vh_bound], gain, 1)] * n_other)
         nominal_e = np.zeros(36)
         e0 = np.zeros(36)
-        e0[21:23] = cfg["h2"].get("initial_position_error", [0.5, 0.5])
+        e0[21:23] = cfg.h2.initial_position_error
         model_hash = nominal.model_hash
-    box = SchedulingBox.from_config(acfg["scheduling"], nominal_e, f"{where}.scheduling")
-    extra = [dict(item, points=2) for item in acfg["region"]]
-    region = SchedulingBox.from_config(list(acfg["scheduling"]) + extra, nominal_e, f"{where}.region")
-    keep = np.array([i for i in range(es.n) if i not in set(acfg.get("lmi_exclude", []))], dtype=int)
+    box = SchedulingBox.from_items(acfg.scheduling, nominal_e, f"{where}.scheduling")
+    region = SchedulingBox.from_items(acfg.scheduling + acfg.region, nominal_e, f"{where}.region")
+    keep = np.array([i for i in range(es.n) if i not in set(acfg.lmi_exclude)], dtype=int)
     return AgentDesign(kind, es, true, AgentLPV(es, coupling_gain=gain), box, region, Qt,
-                       np.diag(np.asarray(w["R"], float)), D, Am, e0, model_hash, keep)
+                       np.diag(np.asarray(w.R, float)), D, Am, e0, model_hash, keep)
 
 
 # ----------------------------------------------------------------------------- the pipeline
@@ -284,7 +149,7 @@ class _LMIData:
     n_full: int            # size of the whole error state
 
 
-def design_agent(agent: AgentDesign, cfg: dict, kinds=("hinf", "h2"), rng=None, progress=_log) -> dict:
+def design_agent(agent: AgentDesign, cfg: DesignConfig, kinds=("hinf", "h2"), rng=None, progress=_log) -> dict:
     """Sampling -> TP -> bounds -> LMIs for one agent type; returns {kind: artifact arrays}."""
     rng = rng if rng is not None else np.random.default_rng(0)
     tps = _tp_stage(agent, cfg, rng, progress)
@@ -301,7 +166,7 @@ def design_agent(agent: AgentDesign, cfg: dict, kinds=("hinf", "h2"), rng=None, 
     return out
 
 
-def _tp_stage(agent: AgentDesign, cfg: dict, rng, progress) -> _TPStage:
+def _tp_stage(agent: AgentDesign, cfg: DesignConfig, rng, progress) -> _TPStage:
     """Sampling A = d f~/d e over the scheduling box (65)-(66), the TP model transformation
     (67)-(68) and its approximation errors."""
     box, lpv = agent.box, agent.lpv
@@ -309,10 +174,9 @@ def _tp_stage(agent: AgentDesign, cfg: dict, rng, progress) -> _TPStage:
     t0 = time.perf_counter()
     progress(f"{agent.kind}: sampling A = d f~/d e on a {'x'.join(map(str, box.points))} grid "
              f"over {box.names} and TP model transformation ...")
-    tpc = cfg["tp"]
+    tpc = cfg.tp
     tp = tp_model.tp_transform(fun, box.lower, box.upper, [int(n) for n in box.points],
-                               hull=tpc.get("hull", "cno"), sv_tol=float(tpc.get("sv_tol", 1e-6)),
-                               max_rank=tpc.get("max_rank"),
+                               hull=tpc.hull, sv_tol=tpc.sv_tol, max_rank=tpc.max_rank,
                                progress=tp_model.print_progress(f"{agent.kind} sampling"))
     t_tp = time.perf_counter() - t0
     L = tp.vertices.shape[0]
@@ -325,11 +189,11 @@ def _tp_stage(agent: AgentDesign, cfg: dict, rng, progress) -> _TPStage:
     return _TPStage(tp, err, err_region, t_tp)
 
 
-def _model_error_bounds(agent: AgentDesign, acfg: dict, rng, progress) -> tuple:
+def _model_error_bounds(agent: AgentDesign, acfg: AgentConfig, rng, progress) -> tuple:
     """Assumption IV.1 bounds (Delta F, Delta eps, the coordinates Delta F acts on), estimated from
     the nominal-vs-true difference or zero (nominal design)."""
-    if acfg["model_error"] == "estimate":
-        coords = acfg["model_error_coordinates"]
+    if acfg.model_error == "estimate":
+        coords = acfg.model_error_coordinates
         where = agent.region if coords is None else _BoundRegion(agent.region, np.asarray(coords, int))
         bounds = estimate_model_error(agent.error_system, agent.true_plant, where, rng, n_samples=200)
         dF, deps = bounds["delta_F"], bounds["delta_eps"]
@@ -344,11 +208,11 @@ def _model_error_bounds(agent: AgentDesign, acfg: dict, rng, progress) -> tuple:
     return dF, deps, dF_coords
 
 
-def _gain_bound(agent: AgentDesign, acfg: dict, deps: float, progress) -> float:
+def _gain_bound(agent: AgentDesign, acfg: AgentConfig, deps: float, progress) -> float:
     """w_min of W >= w_min I from the agent type's max_gain (0: no bound)."""
     # ||K_k|| = ||Rt^-1 g^T W^-1|| <= ||Rt^-1|| / lambda_min(W), Rt = R + deps^2 I (||g|| = 1):
     # W >= w_min I bounds the gain (N21; Rt rather than R, N20)
-    mg = acfg.get("max_gain")
+    mg = acfg.max_gain
     rt_min = float(np.linalg.eigvalsh(agent.R + deps ** 2 * np.eye(agent.R.shape[0])).min())
     w_min = 0.0 if mg is None else float(1.0 / (rt_min * float(mg)))
     if w_min:
@@ -356,10 +220,10 @@ def _gain_bound(agent: AgentDesign, acfg: dict, deps: float, progress) -> float:
     return w_min
 
 
-def _lmi_data(agent: AgentDesign, cfg: dict, A: np.ndarray, rng, progress) -> _LMIData:
+def _lmi_data(agent: AgentDesign, cfg: DesignConfig, A: np.ndarray, rng, progress) -> _LMIData:
     """Model-error bounds, then everything restricted to the LMI state (N20): excluded coordinates
     only schedule the vertex matrices A (L, n, n)."""
-    acfg = cfg["agents"][agent.kind]
+    acfg = cfg.agent(agent.kind)
     L = A.shape[0]
     dF, deps, dF_coords = _model_error_bounds(agent, acfg, rng, progress)
     keep, n_full = agent.lmi_states, agent.error_system.n
@@ -370,34 +234,33 @@ def _lmi_data(agent: AgentDesign, cfg: dict, A: np.ndarray, rng, progress) -> _L
     A = np.ascontiguousarray(A[:, keep][:, :, keep])
     g = agent.error_system.input_matrix()[keep]
     D_c, Am_c = agent.D[keep], agent.Am[keep]
-    rho = float(cfg["rho"])
-    E = g if acfg["lemma_rows"] == "matched" else None
+    rho = cfg.rho
+    E = g if acfg.lemma_rows == "matched" else None
     w_min = _gain_bound(agent, acfg, deps, progress)
     return _LMIData(A=A, D=np.broadcast_to(D_c, (L,) + D_c.shape), Am=np.broadcast_to(Am_c, (L,) + Am_c.shape),
                     D_c=D_c, Am_c=Am_c, g=g, Qt=agent.Qt[ix], e0=agent.e0[keep], dF=dF[ix], deps=deps,
                     dF_coords=dF_coords, rho=rho, E=E, w_min=w_min, keep=keep, n_full=n_full)
 
 
-def _solve_lmis(agent: AgentDesign, cfg: dict, kind: str, data: _LMIData, progress):
+def _solve_lmis(agent: AgentDesign, cfg: DesignConfig, kind: str, data: _LMIData, progress):
     """The H-infinity (76) or H2 (78)-(80) LMIs of one agent type, certified (lmi.py)."""
     progress(f"{agent.kind}: solving the {'H-infinity (76)' if kind == 'hinf' else 'H2 (78)-(80)'} LMIs "
-             f"with {cfg['solver']} ...")
+             f"with {cfg.solver} ...")
     # cutting planes (lmi.py): solve on a few vertices, add the most violated, certify all L
-    cpl = cfg["cutting_planes"]
-    cp = dict(cutting_planes=bool(cpl), **(cpl if isinstance(cpl, dict) else {}))
+    cp = cfg.cutting_planes.solver_options()
     if kind == "hinf":
         return lmi.synthesize_hinf(data.A, data.D, data.Am, data.g, data.Qt, agent.R, data.dF, data.deps,
-                                   data.rho, solver=cfg["solver"], margin=float(cfg["margin"]),
+                                   data.rho, solver=cfg.solver, margin=cfg.margin,
                                    lemma_rows=data.E, w_min=data.w_min, **cp)
-    return lmi.synthesize_h2(data.A, data.g, data.Qt, agent.R, data.dF, data.deps, data.e0, solver=cfg["solver"],
-                             margin=float(cfg["margin"]), lemma_rows=data.E, w_min=data.w_min, **cp)
+    return lmi.synthesize_h2(data.A, data.g, data.Qt, agent.R, data.dF, data.deps, data.e0, solver=cfg.solver,
+                             margin=cfg.margin, lemma_rows=data.E, w_min=data.w_min, **cp)
 
 
-def _artifact_arrays(agent: AgentDesign, cfg: dict, kind: str, res, t_lmi: float, data: _LMIData,
+def _artifact_arrays(agent: AgentDesign, cfg: DesignConfig, kind: str, res, t_lmi: float, data: _LMIData,
                      tps: _TPStage) -> dict:
     """The gain artifact of one design (layout: design/gains/README.md)."""
     cert, box, err, err_region = res.certificate, agent.box, tps.err, tps.err_region
-    acfg = cfg["agents"][agent.kind]
+    acfg = cfg.agent(agent.kind)
     arrays = {
         "format_version": np.array(ARTIFACT_FORMAT_VERSION), "agent_type": np.array(agent.kind),
         "design_kind": np.array(kind), "model_hash": np.array(agent.model_hash),
@@ -405,9 +268,9 @@ def _artifact_arrays(agent: AgentDesign, cfg: dict, kind: str, res, t_lmi: float
         "lmi_states": data.keep, "w_min": np.array(data.w_min),
         "rho": np.array(data.rho if kind == "hinf" else np.inf),
         "vertices_A": data.A, "D": data.D_c, "Am": data.Am_c, "g": data.g, "Qt": data.Qt, "R": agent.R,
-        "delta_F": data.dF, "delta_eps": np.array(data.deps), "margin": np.array(float(cfg["margin"])),
+        "delta_F": data.dF, "delta_eps": np.array(data.deps), "margin": np.array(cfg.margin),
         "lemma_rows": np.eye(data.g.shape[0]) if data.E is None else data.E,
-        "model_error": np.array(acfg["model_error"]), "delta_F_coordinates": data.dF_coords,
+        "model_error": np.array(acfg.model_error), "delta_F_coordinates": data.dF_coords,
         "vertices_imposed": np.asarray(res.vertices_used, int),
         "e0": data.e0, "lambda_h2": np.array(res.lambda_ if kind == "h2" and res.lambda_ is not None else np.nan),
         "cert_max_eig": np.asarray(cert.max_eig), "cert_min_eig_W": np.array(cert.min_eig_W),
@@ -416,7 +279,7 @@ def _artifact_arrays(agent: AgentDesign, cfg: dict, kind: str, res, t_lmi: float
         "region_error_max": np.array(err_region["max"]), "region_error_mean": np.array(err_region["mean"]),
         "solver": np.array(res.solver), "formulation": np.array(res.formulation),
         "time_tp_s": np.array(tps.seconds), "time_lmi_s": np.array(t_lmi),
-        "config_yaml": np.array(cfg["_text"]), "versions": np.array(json.dumps(_versions())),
+        "config_yaml": np.array(cfg.text), "versions": np.array(json.dumps(_versions())),
         "created": np.array(_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")),
     }
     arrays.update({f"tp_{k}": v for k, v in tps.tp.to_arrays().items()})
@@ -451,45 +314,24 @@ def _versions() -> dict:
             "cvxpy": cvxpy.__version__, "pinocchio": pinocchio.__version__}
 
 
-def write_roster(out_dir: Path, roster: dict, digests: dict) -> list:
-    """One file per agent: which shared design it uses (decentralized: same kind, same gains)."""
-    teams, followers = int(roster["teams"]), int(roster["followers_per_team"])
-    agents = out_dir / "agents"
-    agents.mkdir(parents=True, exist_ok=True)
-    written = []
-    for i in range(1, teams + 1):
-        for j in range(0, followers + 1):
-            kind = "leader" if j == 0 else "follower"
-            agent_id = f"team{i}/leader" if j == 0 else f"team{i}/follower{j}"
-            doc = {"agent_id": agent_id, "agent_type": kind,
-                   "gains": {k: {"file": f"../{artifact_name(kind, k)}", "sha256": digests.get((kind, k))}
-                             for k in ("hinf", "h2") if (kind, k) in digests}}
-            p = agents / (agent_id.replace("/", "_") + ".yaml")
-            p.write_text(yaml.safe_dump(doc, sort_keys=False))
-            written.append(p)
-    return written
-
-
 def run_design(path: str | Path, out_dir: str | Path, agent_types=None, kinds=("hinf", "h2"),
                progress=_log) -> dict:
     cfg = load_design(path)
     out_dir = Path(out_dir)
-    agent_types = list(agent_types or cfg["agents"].keys())
-    digests, summary = {}, {}
+    agent_types = list(agent_types or cfg.agent_types)
+    summary = {}
     t0 = time.perf_counter()
     for agent_type in agent_types:
         agent = build_agent(agent_type, cfg)
         for kind, arrays in design_agent(agent, cfg, kinds, progress=progress).items():
             p = out_dir / artifact_name(agent_type, kind)
-            digests[(agent_type, kind)] = write_artifact(p, arrays)
+            write_artifact(p, arrays)
             summary[f"{agent_type}_{kind}"] = {
                 "file": str(p), "vertices": int(arrays["K"].shape[0]),
                 "max_vertex_eig": float(np.max(arrays["cert_max_eig"])),
                 "min_eig_W": float(arrays["cert_min_eig_W"]),
                 "approx_error_max": float(arrays["approx_error_max"]),
                 "time_tp_s": float(arrays["time_tp_s"]), "time_lmi_s": float(arrays["time_lmi_s"])}
-    if set(agent_types) == {"leader", "follower"}:
-        write_roster(out_dir, cfg["roster"], digests)
     summary["total_s"] = time.perf_counter() - t0
     progress(f"done in {summary['total_s']:.1f} s -> {out_dir}")
     return summary
