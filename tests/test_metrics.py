@@ -348,7 +348,7 @@ def test_figures_are_nonempty_pngs(report):
     assert not res["skipped"], res["skipped"]
     names = set(res["figures"])
     for stem in ("fig05_trajectories", "fig06_leader_tracking", "fig07_leader_velocity",
-                 "fig08_follower_tracking", "fig09_joint_error", "fig10_torques"):
+                 "fig08_follower_tracking", "fig09_joint_error", "fig10_torques", "formation_error"):
         assert f"{stem}_hinf" in names and f"{stem}_h2" in names
     for name in ("fig11_leader_comparison", "fig12_leader_velocity_comparison",
                  "fig13_follower_comparison", "step_error_comparison"):
@@ -361,7 +361,7 @@ def test_report_md_references_every_png(report):
     out, res = report
     md = Path(res["report_md"]).read_text()
     pngs = sorted(p.name for p in out.glob("*.png"))
-    assert len(pngs) == 16
+    assert len(pngs) == 18                     # 7 per run + 4 comparisons
     linked = set(re.findall(r"!\[[^\]]*\]\(([^)]+\.png)\)", md))
     assert linked == set(pngs)
     assert "H∞ vs H2 in the step window" in md

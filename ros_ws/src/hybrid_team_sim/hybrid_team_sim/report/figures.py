@@ -13,6 +13,7 @@ fails on a short run: every time window is clipped to the recorded times.
     fig10  wheel torques of that leader and joint torques of its follower 1 (first 10 s)
     fig11-13  H-infinity vs H2 overlays (leader pose, leader velocity, follower 1 pose)
     step   H-infinity vs H2 position errors around the step window
+    formation  followers' error relative to their leader's actual pose (30), leaders' to team 1's (29)
 
 Figures are drawn on matplotlib `Figure` objects with an Agg canvas (no pyplot, nothing global to
 close). Lines longer than MAX_PLOT_POINTS samples are thinned for drawing only (per bucket the
@@ -29,6 +30,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
+from .formation_error import formation_series, run_plan
 from .metrics import agent_signals, wrap_angle
 
 DPI = 110
@@ -498,6 +500,41 @@ def plot_step_overlay(runs: Mapping, path, window=(60.0, 70.0), margin: float = 
     return _save(fig, path)
 
 
+# ----------------------------------------------------------------------------- formation error
+def plot_formation_error(run, path, team: int | None = None) -> Path:
+    """The position error relative to the actual anchor (formation_error.py, (29)/(30)) vs time:
+    the followers of `team` against their leader, and every leader against team 1's, each beside
+    its tracking error ‖X − X_r‖ (dotted)."""
+    team = focus_team(run) if team is None else team
+    plan, why = run_plan(run)
+    groups = [[a for a in run.followers() if a.team == team], [a for a in run.leaders() if a.team != 1]]
+    titles = [f"team {team} followers vs their leader's actual pose (30)", "leaders vs team 1's actual leader (29)"]
+    fig, ax = _new(1, 2, size=(12.0, 4.5))
+    drawn = 0
+    for axk, agents, title in zip(ax[0], groups, titles):
+        for k, a in enumerate(agents):
+            s = formation_series(run, a, plan, why)
+            if not s.get("available"):
+                continue
+            c = TEAM_COLORS[k % len(TEAM_COLORS)]
+            name = a.agent_id.split("/")[-1] if a.role == "follower" else a.agent_id
+            _line(axk, s["t"], np.linalg.norm(s["error"], axis=1), color=c, lw=1.2, label=name)
+            sig = agent_signals(a)
+            if sig["position"] is not None:
+                _line(axk, sig["t"], sig["position"], color=c, ls=":", lw=0.9)
+            drawn += 1
+        axk.set_xlabel("t [s]")
+        axk.set_ylabel("position error [m]")
+        axk.set_title(title, fontsize=10)
+        axk.grid(alpha=0.3)
+        if axk.lines:
+            axk.legend(fontsize=7, ncol=2, title="solid: vs actual anchor, dotted: tracking", title_fontsize=7)
+    if drawn == 0:
+        raise FigureSkipped("no agent with a formation error (no recorded anchor states or plan)")
+    fig.suptitle("Formation as the robots see it")
+    return _save(fig, path)
+
+
 # ----------------------------------------------------------------------------- the set
 def _pick_pair(runs: Mapping):
     labels = list(runs)
@@ -550,6 +587,8 @@ def make_figures(runs: Mapping, out_dir, snapshots=(0.0, 80.0, 170.0), obstacles
                 label, plot_joint_error, run, out_dir / f"fig09_joint_error{suffix}.png", early_s)
         attempt(f"fig10_torques{suffix}", f"Fig. 10 analogue ({label}): team {tm} torques",
                 label, plot_torques, run, out_dir / f"fig10_torques{suffix}.png", tm, 1, early_s)
+        attempt(f"formation_error{suffix}", f"Formation relative to the actual leaders ({label}), team {tm}",
+                label, plot_formation_error, run, out_dir / f"formation_error{suffix}.png", tm)
     pair = _pick_pair(runs)
     if pair:
         names = " vs ".join(pair)

@@ -28,9 +28,13 @@ import numpy as np
 #   transients    transient (settling) time, steady-state window stats, control effort, step peak
 #   signals       an agent's recorded error signals (position, X~, heading, velocity), coupled agents
 #   attenuation   the achieved attenuation of (53) and its inputs from a recorded agent
+#   coverage      the fraction of steps inside the certified region of the gain artifact (issue 15)
+#   formation_error  the position error relative to the actual leader's pose (29)/(30) (issue 15)
 from hybrid_team_control.control.angles import wrap_angle
 
 from .attenuation import _RUN_CACHE, achieved_attenuation, agent_attenuation, reference_input
+from .coverage import agent_coverage, coverage_summary, run_start
+from .formation_error import formation_metrics, formation_summary
 from .numerics import clip_series, energy, integral, kept_intervals, lyapunov_value, quadratic_integral, trapezoid
 from .signals import (FOLLOWER_ERR, FOLLOWER_STATE, LEADER_ERR, LEADER_STATE, _rows, _sort, agent_signals, align,
                       coupled_agents)
@@ -57,6 +61,7 @@ DEFAULT_CONFIG = {
     "coupling_graph": None,         # {agent_id: [coupled agent ids]}; None: Assumption III.A.3
     "reference_rate": 10.0,         # A_r = -rate I, B_r = rate I (fallback estimate of r only)
     "hitch_length": None,           # tractor-trailer d [m]; None: the package's nominal parameters
+    "coverage_after_s": 5.0,        # certificate coverage is also reported from this long after the start
 }
 
 
@@ -259,6 +264,15 @@ METHOD = {
               "feedback u",
     "step_window": "max over the window of ‖err(t) − err_before‖, err_before = mean over "
                    "baseline_span_s before the window",
+    "coverage": "fraction of the recorded control steps (diagnostics) at which ẽ = error_state lies inside "
+                "every box of the gain artifact's certified region: the scheduling box p = ẽ[sched_indices] − "
+                "ẽ[sched_minus] in [tp_lower, tp_upper] and the design's region (DesignContract.region, from "
+                "config_yaml); a full-turn box is any angle; coordinates not in the recorded ẽ are listed as "
+                "missing; over the run and from coverage_after_s after its start",
+    "formation_error": "(29)/(30) with the anchor's actual pose: follower ‖X_R − (P1_{0,i} + d^w_{j,i}(φ₁_{0,i}) "
+                       "+ detour)‖, leader ‖P1_{0,i} − (P1_{0,1} + d^w_{0,i}(φ₁_{0,1}))‖, P1 and φ₁ the recorded "
+                       "trailer point and heading, offsets from the recorded scenario's formation plan; "
+                       "RMS (time-weighted) / max / final over the run beside the tracking error",
 }
 
 
@@ -277,11 +291,18 @@ def compute_metrics(run, gains: Mapping | None = None, config: Mapping | None = 
         agents = {aid: agent_metrics(run, a, gains, cfg) for aid, a in run.agents.items()}
     finally:
         _RUN_CACHE.reset(token)
+    t0, form = run_start(run), formation_metrics(run)
+    for aid, a in run.agents.items():
+        agents[aid]["coverage"] = agent_coverage(a, gains, t0, float(cfg["coverage_after_s"]))
+        agents[aid]["formation_error"] = form[aid]
     times = [x for a in agents.values() for x in (a.get("t_start_s"), a.get("t_end_s")) if x is not None]
     summary = _agg(agents)
     summary["by_role"] = {role: _agg({k: v for k, v in agents.items() if v["role"] == role})
                           for role in ("leader", "follower")
                           if any(v["role"] == role for v in agents.values())}
+    summary["coverage"], summary["formation"] = coverage_summary(agents), formation_summary(agents)
+    for role, agg in summary["by_role"].items():
+        agg["coverage"], agg["formation"] = summary["coverage"].get(role), summary["formation"].get(role)
     res = {
         "run": {"path": str(run.path), "truncated": bool(getattr(run, "truncated", False)),
                 "t_start_s": min(times) if times else None, "t_end_s": max(times) if times else None,

@@ -20,6 +20,8 @@ from typing import Mapping
 
 from . import animation as _animation
 from . import figures as _figures
+from .coverage import coverage_line, coverage_markdown
+from .formation_error import formation_markdown
 from .metrics import DEFAULT_CONFIG, METHOD, compare_runs, compute_metrics, jsonable
 
 REPORT_DEFAULTS = {
@@ -244,6 +246,8 @@ def write_markdown(path: Path, runs: Mapping, metrics: dict, comparison, figs: d
     for label, m in metrics.items():
         out += ["", f"## Metrics: {label}", ""] + metrics_table(m)
         out.append(f"Coupling term of (53): {_coupling_note(m)}.")
+        out += ["", f"### Certificate coverage: {label}", ""] + coverage_markdown(m)
+        out += ["", f"### Formation relative to the actual leaders: {label}", ""] + formation_markdown(m)
     if comparison is not None:
         out += ["", "## H∞ vs H2 in the step window", ""] + comparison_table(comparison)
     out += ["", "## Figures", ""]
@@ -287,6 +291,7 @@ def write_report(runs: Mapping, out_dir, gains_by_label: Mapping | None = None,
         progress(f"  {label}: transient max {_f(s['transient_time_max_s'], '.1f')} s, steady position RMS max "
                  f"{_f(s['steady_position_rms_max_m'])} m, attenuation ratio mean "
                  f"{_f(s['attenuation']['mean_ratio'])}")
+        progress(f"  {label}: {coverage_line(m)}")
     comparison = None
     if "hinf" in metrics and "h2" in metrics:
         comparison = compare_runs(metrics["hinf"], metrics["h2"])
