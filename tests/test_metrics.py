@@ -502,3 +502,19 @@ def test_agents_the_simulator_froze_are_marked_and_left_out_of_the_summary(tmp_p
     assert c["summary"]["diverged"] == [bad] and c["summary"]["n_compared"] == 2
     assert c["agents"][bad]["diverged_at_s"] == {"hinf": None, "h2": 12.0}
     assert "H2 diverged at 12.00 s" in "\n".join(comparison_table(c))
+
+
+def test_reference_estimate_without_the_formation_reference_uses_the_designs_rate():
+    """Without /formation/reference, r = X_r + dX_r/dt / rate (Remark 1) with the rate the gain
+    artifact was designed for; without an artifact the config's rate, and the note says so."""
+    from types import SimpleNamespace
+    from hybrid_team_sim.report.attenuation import reference_input
+    from hybrid_team_sim.report.metrics import resolve_config
+    t = np.linspace(0.0, 1.0, 101)
+    Xr = np.outer(t, np.arange(1.0, 10.0))              # dX_r/dt = [1..9]
+    run = SimpleNamespace(reference_t=np.zeros(0), r01=np.zeros((0, 9)), offsets={})
+    agent = SimpleNamespace(agent_id="team1/leader", role="leader", diag_t=t, reference_state=Xr)
+    _, r, how = reference_input(run, agent, resolve_config(), reference_rate=4.0)
+    assert np.allclose(r, Xr + np.arange(1.0, 10.0) / 4.0) and "the design's reference rate" in how
+    _, r, how = reference_input(run, agent, resolve_config({"reference_rate": 2.0}))
+    assert np.allclose(r, Xr + np.arange(1.0, 10.0) / 2.0) and "assumed" in how

@@ -79,14 +79,15 @@ def _hitch_length(cfg) -> float | None:
     return d
 
 
-def reference_input(run, agent, cfg) -> tuple:
+def reference_input(run, agent, cfg, reference_rate: float | None = None) -> tuple:
     """(t, r, how): the reference input r(t) of the agent's reference model (27)/(28).
 
     Leader: r_{0,i} = r_{0,1} + d_{0,i} (29) from the recorded /formation/reference (r01 and the
     agent's offset, both on reference_t).  Follower: the trailer-point motion of r_{0,1} in the
     follower layout (reference.trailer_planar_from_leader, hitch length d) + the agent's offset
     d_{0,i} + d_{j,i} (+ detour) (30).  If the formation reference is not recorded: estimated from
-    the controller's reference-model state, r = B_r⁻¹(Ẋ_r − A_r X_r) = X_r + Ẋ_r / rate.
+    the controller's reference-model state, r = B_r⁻¹(Ẋ_r − A_r X_r) = X_r + Ẋ_r / rate, with the
+    rate the agent's gain artifact was designed for (`reference_rate`), else the config's, said so.
     Samples where the agent's offset is missing (NaN rows of `RunData.offsets`) are left out.
     """
     rt = _t(getattr(run, "reference_t", []))
@@ -109,10 +110,20 @@ def reference_input(run, agent, cfg) -> tuple:
     t, Xr = _sort(agent.diag_t, agent.reference_state)
     Xr = _rows(Xr, 9)
     if t.size >= 2 and Xr.shape[0] == t.size:
-        rate = float(cfg.get("reference_rate", 10.0))
+        rate, whose = ((float(reference_rate), "the design's") if reference_rate is not None
+                       else (float(cfg["reference_rate"]), "assumed, no gain artifact:"))
         return t, Xr + np.gradient(Xr, t, axis=0) / rate, \
-            f"estimated from reference_state: X_r + dX_r/dt / {rate:g} (no /formation/reference)"
+            f"estimated from reference_state: X_r + dX_r/dt / {rate:g} ({whose} reference rate; no /formation/reference)"
     return np.zeros(0), np.zeros((0, 9)), "unavailable"
+
+
+def _design_reference_rate(arrays) -> float | None:
+    """The reference rate of Remark 1 the artifact was designed for (its DesignContract), or None."""
+    from hybrid_team_control.artifact import ArtifactError, DesignContract
+    try:
+        return DesignContract.of(arrays).reference_rate
+    except (ArtifactError, KeyError, TypeError):
+        return None
 
 
 def _state_series(agent) -> tuple:
@@ -184,7 +195,7 @@ def agent_attenuation(run, agent, sig, gains, cfg) -> dict:
     if win[1] <= win[0]:
         return {"available": False, "reason": f"attenuation window outside the diagnostics {t[0]:g}-{t[-1]:g} s"}
     exo, notes = {}, {"feedback": u_note}
-    rt, r, how = reference_input(run, agent, cfg)
+    rt, r, how = reference_input(run, agent, cfg, _design_reference_rate(g))
     notes["reference_input"] = how
     if cfg["include_reference_input"]:
         exo["reference_input"] = (rt, r)

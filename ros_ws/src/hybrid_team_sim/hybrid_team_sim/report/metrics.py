@@ -59,7 +59,7 @@ DEFAULT_CONFIG = {
     "include_reference_input": True,  # v~ = [r; v] of (45): the reference input r is part of it
     "coupling_source": "auto",      # "states" | "injected" | "auto" (states when all recorded)
     "coupling_graph": None,         # {agent_id: [coupled agent ids]}; None: Assumption III.A.3
-    "reference_rate": 10.0,         # A_r = -rate I, B_r = rate I (fallback estimate of r only)
+    "reference_rate": 10.0,         # A_r = -rate I, B_r = rate I: estimate of r without a gain artifact only
     "hitch_length": None,           # tractor-trailer d [m]; None: the package's nominal parameters
     "coverage_after_s": 5.0,        # certificate coverage is also reported from this long after the start
 }
