@@ -8,7 +8,8 @@ SHELL ["/bin/bash", "-o", "pipefail", "-c"]
 ENV DEBIAN_FRONTEND=noninteractive
 
 # Plain apt, no rosdep: the ROS dependencies of ros_ws (rclpy, rcl_interfaces, ros2launch, launch_ros,
-# ament_index_python, ament_cmake, rosidl_default_generators, std/geometry/rosgraph/builtin msgs) are
+# ament_index_python, ament_cmake, rosidl_default_generators, std/geometry/sensor/visualization/tf2/
+# rosgraph/builtin msgs) are
 # in ros:jazzy (ros-base); rmw_cyclonedds_cpp is the rmw the image runs with.  python3-venv provides
 # ensurepip for the venv below, python3-dev the headers the rosidl Python type support compiles with.
 # Pinocchio and numba (package.xml keys `pinocchio`, `python3-numba`) are not taken from apt: the

@@ -1,6 +1,7 @@
 """The offline design pipeline end to end on a reduced configuration, the artifacts, verify-gains
 and the run-time PDC law (69)."""
 import dataclasses
+import re
 from pathlib import Path
 
 import numpy as np
@@ -143,6 +144,10 @@ def test_verify_gains_command(small_design, tmp_path):
     res = subprocess.run([exe, "verify-gains", str(out / "leader_hinf.npz")], capture_output=True, text=True)
     assert res.returncode == 0 and "certificate: VALID" in res.stdout
     assert res.stdout.count("\n") > 12                      # one line per vertex
+    assert "certified region of" in res.stdout               # and the region it certifies (N46)
+    sched = yaml.safe_load(SMALL.read_text())["agents"]["leader"]["scheduling"]
+    for item in sched:
+        assert re.search(rf"scheduling\s+{re.escape(item['name'])}\s", res.stdout), item["name"]
     a = dict(np.load(out / "leader_hinf.npz", allow_pickle=False))
     a["Y"] = a["Y"] * 50.0
     bad = tmp_path / "bad.npz"

@@ -49,7 +49,7 @@ ALL_PACKAGES = ("hybrid_team_msgs", *PY_PACKAGES)
 
 EXECUTABLES = {
     "hybrid_team_control": ["agent_controller", "leader_reference"],
-    "hybrid_team_sim": ["hybrid-team", "plant_simulator", "recorder", "replay"],
+    "hybrid_team_sim": ["hybrid-team", "plant_simulator", "recorder", "replay", "visualizer"],
 }
 
 # name -> "module:function" as declared in the setup.py files
@@ -383,7 +383,7 @@ ROSDEP_KEYS = {"numpy": "python3-numpy", "scipy": "python3-scipy", "yaml": "pyth
                "ament_index_python": "ament_index_python", "hybrid_team_msgs": "hybrid_team_msgs",
                "hybrid_team_control": "hybrid_team_control"}
 # pip-only (no rosdep key on Ubuntu 24.04): package.xml names them in a comment
-PIP_ONLY = {"cvxpy", "cvxopt", "cyclonedds", "mcap", "rosbags", "zstandard", "lz4"}
+PIP_ONLY = {"cvxpy", "cvxopt", "cyclonedds", "mcap", "rosbags", "zstandard", "lz4", "foxglove_websocket"}
 
 
 def _third_party_imports(pkg: str) -> set:

@@ -22,6 +22,11 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
+  <!-- the visualizer's standard topics: /tf, joint states, robot descriptions, markers -->
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>visualization_msgs</exec_depend>
+  <exec_depend>tf2_msgs</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
@@ -39,6 +44,8 @@
        rosbags     reads recordings back (`rosbags.highlevel.AnyReader`), PyPI `rosbags`
        zstandard   MCAP chunk compression, PyPI `zstandard`
        lz4         MCAP lz4 chunks when reading, PyPI `lz4`
+       foxglove_websocket  the live Foxglove view (`hybrid-team view`, foxglove_bridge.py), PyPI
+                   `foxglove-websocket` (with its dependency `websockets`)
        cyclonedds  the native DDS backend's Python binding, PyPI `cyclonedds` -->
 
   <test_depend>python3-pytest</test_depend>

@@ -28,6 +28,7 @@ setup(
             "plant_simulator = hybrid_team_sim.nodes.plant_simulator:main",
             "recorder = hybrid_team_sim.nodes.recorder:main",
             "replay = hybrid_team_sim.nodes.replay:main",
+            "visualizer = hybrid_team_sim.nodes.visualizer:main",
         ],
     },
 )

@@ -16,6 +16,7 @@ NODE_EXECUTABLES = """node executables (ros2 run <package> <executable>, or dire
   hybrid_team_sim      plant_simulator    integrates every agent's true plant (25)/(26)
   hybrid_team_sim      recorder           writes every topic to MCAP (ros2 profile)
   hybrid_team_sim      replay             republishes a recorded MCAP
+  hybrid_team_sim      visualizer         /tf, joint states, robot descriptions, markers (Foxglove, RViz)
 """
 
 
@@ -36,7 +37,10 @@ def _cmd_design(args) -> int:
 
 
 def _cmd_verify_gains(args) -> int:
+    from hybrid_team_control.artifact import load_artifact
     from hybrid_team_control.design.pipeline import verify_artifact
+
+    from .report.coverage import format_region          # the region the certificate covers (N46)
     ok = True
     for path in args.files:
         rep = verify_artifact(path)
@@ -52,6 +56,7 @@ def _cmd_verify_gains(args) -> int:
             print(f"  with the gait's position correction k_x = {pc['gain']:g} 1/s (N29): max eigenvalue over "
                   f"the vertices {max(pc['max_eig']):+.6e}")
         print(f"  certificate: {'VALID' if rep['ok'] else 'NOT VALID'}")
+        print("  " + format_region(load_artifact(path), str(path)).replace("\n", "\n  "))
         ok &= rep["ok"]
     return 0 if ok else 1
 
@@ -105,6 +110,10 @@ def build_parser() -> argparse.ArgumentParser:
                        add_help=False)
     p.add_argument("args", nargs=argparse.REMAINDER)
     p.set_defaults(run=lambda a: _module_main("hybrid_team_sim.nodes.replay", a.args))
+    p = sub.add_parser("view", help="a Foxglove WebSocket server (ws://localhost:8765) serving a running or "
+                       "replayed run's topics", add_help=False)
+    p.add_argument("args", nargs=argparse.REMAINDER)
+    p.set_defaults(run=lambda a: _module_main("hybrid_team_sim.foxglove_bridge", a.args))
     p = sub.add_parser("report", help="metrics JSON, figures and report.md from recorded MCAP(s)", add_help=False)
     p.add_argument("args", nargs=argparse.REMAINDER)
     p.set_defaults(run=lambda a: _module_main("hybrid_team_sim.report.report", a.args))
@@ -117,7 +126,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 PASS_THROUGH = {"demo": "hybrid_team_sim.demo", "launch": "hybrid_team_sim.launcher",
-                "replay": "hybrid_team_sim.nodes.replay", "report": "hybrid_team_sim.report.report"}
+                "replay": "hybrid_team_sim.nodes.replay", "report": "hybrid_team_sim.report.report",
+                "view": "hybrid_team_sim.foxglove_bridge"}
 
 
 def main(argv=None) -> int:

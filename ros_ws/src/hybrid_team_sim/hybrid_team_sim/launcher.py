@@ -358,11 +358,12 @@ class Launch:
 
 
 def launch(scenario_file, record=None, gain_kind=None, duration=None, out_dir=None, domain_id=None,
-           localhost=None, log=print, backend=None, node_backends=None) -> dict:
-    """Validate, write the effective scenario, run the node set; returns the launch result."""
+           localhost=None, log=print, backend=None, node_backends=None, visualize: bool = False) -> dict:
+    """Validate, write the effective scenario, run the node set; returns the launch result.
+    `visualize`: the visualizer node in the set (visualization.enabled), whatever the file says."""
     sc = load_scenario(scenario_file)
-    if gain_kind or duration:
-        sc = sc.with_overrides(gain_kind=gain_kind, duration=duration)
+    if gain_kind or duration or visualize:
+        sc = sc.with_overrides(gain_kind=gain_kind, duration=duration, visualize=visualize or None)
         from hybrid_team_control.runtime.scenario import check_gains
         check_gains(sc)
     if out_dir is None and record is None:
@@ -435,9 +436,12 @@ def main(argv=None) -> int:
     ap.add_argument("--backend", choices=("rclpy", "dds"), default=None,
                     help="transport of every node: rclpy (ROS 2, the default where it imports) or dds "
                          "(native Cyclone DDS, faster; README 'Backends')")
+    ap.add_argument("--visualize", action="store_true",
+                    help="add the visualizer node: /tf, joint states, robot descriptions and /formation/markers "
+                         "for Foxglove or RViz, recorded with the run (the scenario's visualization.rate)")
     a = ap.parse_args(argv)
     res = launch(a.scenario, a.record, a.gains, a.duration, domain_id=a.domain_id, localhost=a.localhost,
-                 backend=a.backend)
+                 backend=a.backend, visualize=a.visualize)
     s = res["summary"] or {}
     print(f"launch: done: {s.get('steps', 0)} steps, real-time factor {s.get('real_time_factor', 0):.2f}, "
           f"misses {sum((s.get('misses') or {}).values())}, died {res['died'] or 'none'}"

@@ -15,6 +15,7 @@ from hybrid_team_control.runtime.scenario import Scenario
 MODULES = {
     ("hybrid_team_sim", "plant_simulator"): "hybrid_team_sim.nodes.plant_simulator",
     ("hybrid_team_sim", "recorder"): "hybrid_team_sim.nodes.recorder",
+    ("hybrid_team_sim", "visualizer"): "hybrid_team_sim.nodes.visualizer",
     ("hybrid_team_control", "leader_reference"): "hybrid_team_control.nodes.leader_reference",
     ("hybrid_team_control", "agent_controller"): "hybrid_team_control.nodes.agent_controller",
 }
@@ -26,6 +27,9 @@ MODULES = {
 PARAMETERS = {
     "plant_simulator": {"scenario": "", "agents": "", "expected_readers": "1", "injected_readers": 0, "run_id": 0},
     "recorder": {"output": "", "scenario": "", "agents": "", "teams": "", "topics": "", "run_id": 0},
+    # rate: ticks per simulated second, 0 = the scenario's visualization.rate; readers: subscribers
+    # every visualization topic must have before READY (1: a launched recorder)
+    "visualizer": {"scenario": "", "rate": 0.0, "readers": 0, "run_id": 0},
     **CONTROL_PARAMETERS,
 }
 
@@ -96,9 +100,10 @@ def simulator_count(sc: Scenario) -> int:
 
 def state_readers(sc: Scenario, record: bool) -> str:
     """--expected-readers of the simulator(s): the subscribers each state topic must have before
-    the start. Per agent: its controller (+ the recorder). Per team (N27): every controller
-    process hosting an agent of the team (+ the recorder), as 'team=count,...'."""
-    extra = 1 if record else 0
+    the start. Per agent: its controller (+ the recorder, + the visualizer when enabled). Per team
+    (N27): every controller process hosting an agent of the team (+ the recorder, + the
+    visualizer), as 'team=count,...'."""
+    extra = (1 if record else 0) + (1 if sc.visualization.enabled else 0)
     if not sc.per_team_topics:
         return str(1 + extra)
     team = {a.agent_id: a.team for a in sc.agents}
@@ -111,9 +116,10 @@ def state_readers(sc: Scenario, record: bool) -> str:
 
 def node_set(sc: Scenario, scenario_file: str, record: str | None = None, gain_kind: str | None = None,
              wait_for_start: bool = True, run_id: int = 0) -> list:
-    """Simulator(s) first, then recorder, leader_reference and the controllers
-    (`processes.agents_per_process` agents per process; one per agent by default). `run_id`
-    (run_identity.new_run_id(), one per run) is given to every node; 0 gives none (N40)."""
+    """Simulator(s) first, then recorder, the visualizer (visualization.enabled), leader_reference
+    and the controllers (`processes.agents_per_process` agents per process; one per agent by
+    default). `run_id` (run_identity.new_run_id(), one per run) is given to every node; 0 gives
+    none (N40)."""
     run = {"run_id": check_run_id(run_id)} if run_id else {}
     sim = {"scenario": scenario_file, "expected_readers": state_readers(sc, bool(record)),
            "injected_readers": 1 if record else 0, **run}
@@ -132,6 +138,9 @@ def node_set(sc: Scenario, scenario_file: str, record: str | None = None, gain_k
                  else {"agents": ",".join(sc.agent_ids)})
         out.append(NodeSpec("recorder", "hybrid_team_sim", "recorder", "/",
                             {"output": record, "scenario": scenario_file, **which, **run}))
+    if sc.visualization.enabled:
+        out.append(NodeSpec("visualizer", "hybrid_team_sim", "visualizer", "/",
+                            {"scenario": scenario_file, "readers": 1 if record else 0, **run}))
     out.append(NodeSpec("leader_reference", "hybrid_team_control", "leader_reference", "/",
                         {"scenario": scenario_file, **run}))
     ctrl = {"scenario": scenario_file, "diagnostics_readers": 1 if record else 0, **run,

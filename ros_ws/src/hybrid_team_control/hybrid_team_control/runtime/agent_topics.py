@@ -24,6 +24,27 @@ KINDS = {
 }
 
 
+# the visualizer's standard topics (hybrid_team_sim/visualization.py; issue 17): global ones and,
+# per agent, /<agent_id>/<leaf>
+VIS_GLOBAL = {"/tf": "tf2_msgs/msg/TFMessage", "/formation/markers": "visualization_msgs/msg/MarkerArray"}
+VIS_PER_AGENT = {"joint_states": "sensor_msgs/msg/JointState", "robot_description": "std_msgs/msg/String"}
+LATCHED_LEAVES = ("robot_description",)       # transient local, depth 1 (as robot_state_publisher)
+
+
+def visualization_topics(agent_ids) -> list:
+    """[(topic, type)] the visualizer publishes for `agent_ids`: /tf, /formation/markers, then per
+    agent /<agent_id>/joint_states and /<agent_id>/robot_description."""
+    out = list(VIS_GLOBAL.items())
+    for aid in agent_ids:
+        out += [(f"/{aid}/{leaf}", typ) for leaf, typ in VIS_PER_AGENT.items()]
+    return out
+
+
+def is_latched_topic(topic: str) -> bool:
+    """A transient-local visualization topic (a robot description)."""
+    return topic.rsplit("/", 1)[-1] in LATCHED_LEAVES and topic.count("/") >= 2
+
+
 def team_of(agent_id: str) -> int:
     """'team3/follower2' -> 3."""
     head = agent_id.split("/", 1)[0]

@@ -29,7 +29,7 @@ FORMAT_VERSION = 1
 TOP_KEYS = {"version": True, "name": False, "duration": True, "seed": False, "rates": False,
             "lockstep": False, "gains": True, "plant": False, "disturbance": False, "coupling": False,
             "initial_error": False, "processes": False, "recording": False, "links": False, "formation": True,
-            "gait": False, "failure": False}
+            "gait": False, "failure": False, "visualization": False}
 DEFAULTS = {
     "name": "scenario", "seed": 0,
     "rates": {"control": 100.0, "integration_step": 0.005, "reference_lookahead": 20},
@@ -54,6 +54,9 @@ DEFAULTS = {
                   "respawn": {"enabled": False, "max_restarts": 3, "backoff": 1.0}},
     "recording": {"chunk_size": 262144},
     "links": {"drop": 0.0, "seed_offset": 1},   # lossy plant<->controller links (issue 5; N25)
+    # the visualizer node (issue 17): /tf, joint states, robot descriptions, markers at `rate` Hz of
+    # simulated time; off by default (the node set and the recording are then as before)
+    "visualization": {"enabled": False, "rate": 30.0},
 }
 # the state rows that disturbance and coupling act on, per role and `channels` value
 CHANNELS = {LEADER: {"velocity": slice(4, 6), "all": slice(0, 6)},
@@ -193,6 +196,16 @@ class Scenario:
         return qos.QosProfile(depth=qos.STREAM_DEPTH if writer else 10, liveliness_lease=lease)
 
     @property
+    def visualization(self):
+        """visualization: the visualizer node and its rate (issue 17)."""
+        return self.config.visualization
+
+    def visualization_topics(self) -> list:
+        """(topic, type) of what the visualizer publishes (empty when it is not enabled)."""
+        from .agent_topics import visualization_topics
+        return visualization_topics(self.agent_ids) if self.visualization.enabled else []
+
+    @property
     def per_team_topics(self) -> bool:
         """processes.topics: per_team — states, commands, diagnostics and injected terms batched
         in one array message per team and step (N27)."""
@@ -204,10 +217,12 @@ class Scenario:
                ("/formation/reference", "hybrid_team_msgs/msg/FormationReference")]
         from .agent_topics import KINDS
         if self.per_team_topics:
-            return out + [(f"/team{i}/{array_leaf}", array_type) for i in self.teams
-                          for _, _, array_type, array_leaf in KINDS.values()]
-        return out + [(f"/{a.agent_id}/{leaf}", msg_type) for a in self.agents
-                      for msg_type, leaf, _, _ in KINDS.values()]
+            out += [(f"/team{i}/{array_leaf}", array_type) for i in self.teams
+                    for _, _, array_type, array_leaf in KINDS.values()]
+        else:
+            out += [(f"/{a.agent_id}/{leaf}", msg_type) for a in self.agents
+                    for msg_type, leaf, _, _ in KINDS.values()]
+        return out + self.visualization_topics()
 
     def with_overrides(self, **over) -> "Scenario":
         """A copy with top-level values replaced (e.g. duration, gains kind), re-validated."""
@@ -219,6 +234,8 @@ class Scenario:
                 cfg["gains"]["kind"] = value
             elif key in ("duration", "seed", "name"):
                 cfg[key] = value
+            elif key == "visualize":
+                cfg["visualization"]["enabled"] = bool(value)
             else:
                 raise ScenarioError(f"override {key!r}: not supported")
         text = yaml.safe_dump(_public(cfg), sort_keys=False)

@@ -272,6 +272,24 @@ class Recording:
 
 
 @dataclass(frozen=True)
+class Visualization:
+    """visualization: the visualizer node (issue 17) in the node set, and its rate [Hz of simulated
+    time, at most the control rate]: /tf, joint states, robot descriptions, /formation/markers."""
+    enabled: bool
+    rate: float
+
+    @classmethod
+    def parse(cls, m: Mapping, w: str, control_rate: float) -> "Visualization":
+        if not isinstance(m["enabled"], bool):
+            raise ScenarioError(f"{w}: visualization.enabled: expected true or false, got {m['enabled']!r}")
+        rate = positive_scalar(f"{w}: visualization.rate", m["rate"])
+        if rate > control_rate:
+            raise ScenarioError(f"{w}: visualization.rate: {rate:g} Hz is above the control rate {control_rate:g} Hz "
+                                f"(the states arrive at most that often)")
+        return cls(m["enabled"], rate)
+
+
+@dataclass(frozen=True)
 class Links:
     """links: each state and command lost with probability `drop` (issue 5, N25), seeded per agent
     from the scenario seed and `seed_offset`."""
@@ -324,6 +342,7 @@ class ScenarioConfig:
     recording: Recording
     links: Links
     gains: Gains
+    visualization: Visualization
 
 
 def parse_sections(cfg: Mapping[str, Any], w: str, agent_roles: Mapping[str, str]) -> ScenarioConfig:
@@ -340,5 +359,7 @@ def parse_sections(cfg: Mapping[str, Any], w: str, agent_roles: Mapping[str, str
     links = Links.parse(cfg["links"], w)
     processes = Processes.parse(cfg["processes"], w)
     gains = Gains.parse(cfg["gains"], w)
+    visualization = Visualization.parse(cfg["visualization"], w, rates.control)
     return ScenarioConfig(str(cfg["name"]), duration, seed, rates, lockstep, failure, plant, disturbance,
-                          coupling, initial_error, processes, Recording.parse(cfg["recording"], w), links, gains)
+                          coupling, initial_error, processes, Recording.parse(cfg["recording"], w), links, gains,
+                          visualization)

@@ -79,14 +79,17 @@ class _StopFlag:
 
 
 def select_topics(agents=None, topics=None, teams=None, scenario=None, clock: bool = True,
-                  reference: bool = True) -> list:
+                  reference: bool = True, visualized=None) -> list:
     """[(topic, type_name)] the recorder subscribes to: /clock and /formation/reference (unless
     switched off), the per-agent topics of `agents`, the per-team topics of `teams`, the extra
     `topics` specs ("topic" or "topic:pkg/msg/Type"). Without agents, teams and topics, the run
     topics of `scenario` (a loaded Scenario or None): its teams' per-team topics when its
-    processes.topics is "per_team", else its agents' per-agent topics. Raises ValueError when
+    processes.topics is "per_team", else its agents' per-agent topics. The visualizer's topics of
+    `visualized` (default `scenario`), when its visualization is enabled. Raises ValueError when
     nothing beyond /clock and /formation/reference would be recorded."""
     from ..recording.recorder import run_topics
+    vis = visualized if visualized is not None else scenario
+    vis_specs = vis.visualization_topics() if getattr(vis, "visualization", None) is not None else []
     if not agents and not teams and not topics and scenario is not None:
         if scenario.per_team_topics:
             teams = sorted({a.team for a in scenario.agents})
@@ -98,8 +101,7 @@ def select_topics(agents=None, topics=None, teams=None, scenario=None, clock: bo
     specs = run_topics(agents or (), clock=clock, reference=reference,
                        teams=[int(i) for i in teams or ()])
     seen = {s[0] for s in specs}
-    for spec in topics or ():
-        t = _parse_topic(spec)
+    for t in [_parse_topic(spec) for spec in topics or ()] + vis_specs:
         if t[0] not in seen:
             specs.append(t)
             seen.add(t[0])
@@ -128,7 +130,7 @@ def run_recorder(output, topics=None, agents=None, scenario=None, scenario_yaml=
     if sc is not None and chunk_size is None:
         chunk_size = sc.config.recording.chunk_size
     specs = select_topics(agents, topics, teams, None if explicit else sc, clock=clock,
-                          reference=reference)
+                          reference=reference, visualized=sc)
     if scenario is not None and scenario_yaml is None:
         scenario_yaml = Path(scenario).read_text()
     out = Path(output)
@@ -209,12 +211,14 @@ def _store_run_metadata(writer, scenario, scenario_yaml, run_id: int) -> None:
 
 def _subscribe(node, specs, rec) -> list:
     """One raw subscription per topic: deep reader queues (nothing lost while the writer compresses
-    a chunk); transient local only where the publisher offers it (else the QoS would not match)."""
+    a chunk); transient local only where the publisher offers it (else the QoS would not match):
+    the formation reference and the robot descriptions."""
+    from hybrid_team_control.runtime.agent_topics import is_latched_topic
     from hybrid_team_control.transport import qos
     subs = []
     for topic, typ in specs:
-        q = qos.QosProfile(durability="transient_local" if topic == "/formation/reference"
-                           else "volatile", depth=1000)
+        latched = topic == "/formation/reference" or is_latched_topic(topic)
+        q = qos.QosProfile(durability="transient_local" if latched else "volatile", depth=1000)
         subs.append(node.create_subscription(typ, topic, rec.callback(topic), q, raw=True))
     return subs
 

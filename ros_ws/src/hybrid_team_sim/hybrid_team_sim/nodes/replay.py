@@ -5,13 +5,15 @@
 
 Like `ros2 bag play`: `--start`/`--end` are seconds after the bag start; `--clock` publishes
 /clock (recorded log time, default 40 Hz) and then leaves the recorded /clock topic out;
-publishers use the QoS stored in the file (transient-local for /formation/reference).
+publishers use the QoS stored in the file (transient-local for /formation/reference and the robot
+descriptions; with `--start`, such a topic's last message before the start is played first).
 `--wait-matched` waits up to SEC for every publisher to have a subscriber before starting.
 Stops on SIGINT/SIGTERM.  Exit status 0; 1 when the file cannot be read or nothing is selected.
 """
 from __future__ import annotations
 
 import argparse
+import itertools
 import sys
 
 from .recorder import _StopFlag
@@ -25,7 +27,7 @@ def build_schedule(bag, rate: float = 1.0, start: float | None = None, end: floa
                    topics=None, loop: bool = False, clock: bool = False):
     """(ReplaySchedule, BagInfo) for a file: reads only the selected window and topics."""
     from ..recording.bag import bag_info, iter_messages
-    from ..recording.replay import CLOCK_TOPIC, ReplaySchedule
+    from ..recording.replay import CLOCK_TOPIC, ReplaySchedule, qos_from_yaml
     info = bag_info(bag)
     if topics is not None:
         unknown = sorted(set(topics) - set(info.topics))
@@ -35,8 +37,16 @@ def build_schedule(bag, rate: float = 1.0, start: float | None = None, end: floa
     lo = None if start is None else t0 + round(start * 1e9)
     hi = None if end is None else t0 + round(end * 1e9)
     msgs = iter_messages(bag, topics=topics, start=lo, end=hi)
+    latched = [t for t, i in info.topics.items() if (topics is None or t in topics)
+               and qos_from_yaml(i.offered_qos_profiles, t).durability == "transient_local"]
+    if lo is not None and latched:                 # their last message before the window
+        last = {}
+        for m in iter_messages(bag, topics=latched, end=lo - 1):
+            last[m[0]] = m
+        msgs = itertools.chain(sorted(last.values(), key=lambda m: m[2]), msgs)
     sched = ReplaySchedule(msgs, rate=rate, start=start, end=end, topics=topics, loop=loop,
-                           bag_start_ns=t0, exclude_topics=(CLOCK_TOPIC,) if clock else ())
+                           bag_start_ns=t0, exclude_topics=(CLOCK_TOPIC,) if clock else (),
+                           latched=latched)
     return sched, info
 
 

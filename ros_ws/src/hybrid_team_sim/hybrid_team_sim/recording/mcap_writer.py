@@ -78,10 +78,11 @@ def qos_profile_yaml(reliability: str = "reliable", durability: str = "volatile"
 
 def default_qos_yaml(topic: str) -> str:
     """The QoS our nodes offer on `topic` (transport.qos): LATCHED (transient-local, depth 1) for
-    the formation reference, CLOCK_PUBLISHER for /clock, STREAM (reliable, volatile, keep-last
-    STREAM_DEPTH) for the per-step streams."""
+    the formation reference and the robot descriptions, CLOCK_PUBLISHER for /clock, STREAM
+    (reliable, volatile, keep-last STREAM_DEPTH) for the per-step streams."""
+    from hybrid_team_control.runtime.agent_topics import is_latched_topic
     from hybrid_team_control.transport import qos
-    p = (qos.LATCHED if topic == "/formation/reference" else
+    p = (qos.LATCHED if topic == "/formation/reference" or is_latched_topic(topic) else
          qos.CLOCK_PUBLISHER if topic == "/clock" else qos.STREAM)
     return qos_profile_yaml(p.reliability, p.durability, p.history, p.depth)
 

@@ -1,8 +1,8 @@
 """Recorder core (no transport): received messages -> BagWriter.
 
 log_time = receive time (ns, `clock()`; wall clock by default, as rosbag2's receive timestamp),
-publish_time = the message's header stamp (for rosgraph_msgs/Clock its `clock` field; else the
-receive time).  Counts what was received, written and failed per topic, so a loss is visible.
+publish_time = the message's header stamp (for rosgraph_msgs/Clock its `clock` field, for /tf and
+/formation/markers their first element's; else the receive time).  Counts what was received, written and failed per topic, so a loss is visible.
 
 Run topics: per agent (processes.topics: per_agent, `run_topics`) or batched per team
 (processes.topics: per_team, `team_topics`): /team<i>/states, /team<i>/injected, /team<i>/commands,
@@ -18,7 +18,7 @@ import threading
 import time
 from collections.abc import Mapping
 
-from hybrid_team_control.runtime.agent_topics import KINDS
+from hybrid_team_control.runtime.agent_topics import KINDS, VIS_GLOBAL, VIS_PER_AGENT
 from hybrid_team_control.transport import msg_defs
 
 from .mcap_writer import BagWriteError, BagWriter, CdrEncodeError, default_qos_yaml
@@ -67,8 +67,9 @@ def team_topic_kind(topic: str) -> tuple | None:
 
 
 def topic_type(topic: str) -> str | None:
-    """Type of a known run topic (None if not one of run_data.py's topics or a per-team topic)."""
-    for t, typ in GLOBAL_TOPICS:
+    """Type of a known run topic (None if not one of run_data.py's topics, a per-team topic or one
+    of the visualizer's)."""
+    for t, typ in [*GLOBAL_TOPICS, *VIS_GLOBAL.items()]:
         if t == topic:
             return typ
     m = TEAM_TOPIC.match(topic)
@@ -77,6 +78,8 @@ def topic_type(topic: str) -> str | None:
     kind = topic.rsplit("/", 1)[-1]
     if topic.count("/") >= 2 and kind in AGENT_TOPIC_TYPES:
         return AGENT_TOPIC_TYPES[kind]
+    if topic.count("/") >= 2 and kind in VIS_PER_AGENT:
+        return VIS_PER_AGENT[kind]
     return None
 
 
@@ -90,14 +93,34 @@ def _stamp_ns(stamp) -> int | None:
     return ns if ns >= 0 else None
 
 
-def _raw_stamp_ns(data) -> int | None:
-    """Header stamp (or Clock.clock) of a little-endian CDR message: the first field of every
-    recorded type is a builtin_interfaces/Time (int32 sec, uint32 nanosec) right after the
-    4-byte encapsulation header."""
-    if len(data) < 12 or data[1] != 1:
+def _raw_stamp_ns(data, offset: int = 4) -> int | None:
+    """Header stamp (or Clock.clock) of a little-endian CDR message: a builtin_interfaces/Time
+    (int32 sec, uint32 nanosec) at `offset` (4: the first field, right after the 4-byte
+    encapsulation header; 8: the first element of a leading sequence, `stamp_offset`)."""
+    if len(data) < offset + 8 or data[1] != 1:
         return None
-    sec, nsec = struct.unpack_from("<iI", data, 4)
+    if offset == 8 and not struct.unpack_from("<I", data, 4)[0]:
+        return None                                  # an empty sequence: no stamp
+    sec, nsec = struct.unpack_from("<iI", data, offset)
     return sec * 1_000_000_000 + nsec if sec >= 0 else None
+
+
+_STAMPED = ("std_msgs/msg/Header", "builtin_interfaces/msg/Time")
+
+
+def stamp_offset(type_name: str) -> int | None:
+    """Where the raw CDR of `type_name` holds its stamp: 4 when its first field is a Header or a
+    Time (every run type, /clock), 8 when it is a sequence of such messages (tf2_msgs/TFMessage,
+    visualization_msgs/MarkerArray: the first element's stamp), None otherwise (std_msgs/String:
+    the receive time stands in)."""
+    first = msg_defs.load(type_name).fields[0]
+    if first.type in _STAMPED and not first.is_array:
+        return 4
+    if first.is_array and first.array_size is None and not first.is_primitive:
+        inner = msg_defs.load(first.type).fields[0]
+        if inner.type in _STAMPED and not inner.is_array:
+            return 8
+    return None
 
 
 _DIRECT = object()        # default: encode message objects directly (no dict round trip)
@@ -120,11 +143,13 @@ class Recorder:
         self._log = log or (lambda text: print(text, file=sys.stderr, flush=True))
         self._to_dict = _DIRECT if to_dict is None else to_dict
         self.topics = {}
+        self._stamp_at = {}                          # topic -> offset of the raw stamp (stamp_offset)
         for topic, typ in topics:
             typ = msg_defs.normalize(typ)
             if topic in self.topics and self.topics[topic] != typ:
                 raise ValueError(f"topic {topic} listed with two types: {self.topics[topic]}, {typ}")
             self.topics[topic] = typ
+            self._stamp_at[topic] = stamp_offset(typ)
             q = (qos_yaml or {}).get(topic) if isinstance(qos_yaml, Mapping) else (
                 qos_yaml(topic) if callable(qos_yaml) else None)
             writer.add_topic(topic, typ, q if q is not None else default_qos_yaml(topic))
@@ -150,8 +175,9 @@ class Recorder:
             self.received[topic] += 1
             try:
                 if isinstance(msg, (bytes, bytearray, memoryview)):
-                    d = msg                      # raw CDR from the reader: stamp at offset 4 (N25)
-                    pub = _raw_stamp_ns(msg)
+                    d = msg                      # raw CDR from the reader: the stamp read in place (N25)
+                    at = self._stamp_at[topic]
+                    pub = None if at is None else _raw_stamp_ns(msg, at)
                 elif isinstance(msg, Mapping) or self._to_dict is not _DIRECT:
                     d = msg if isinstance(msg, Mapping) else self._to_dict(msg, self.topics[topic])
                     if "header" in d:

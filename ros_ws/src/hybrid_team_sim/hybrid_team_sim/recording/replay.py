@@ -9,7 +9,9 @@ Times: `start` / `end` are seconds after the bag start (the first recorded messa
 topic), like `ros2 bag play --start-offset`; playback time 0 is the window start, so the first
 message is due after its distance from there (divided by `rate`).  One pass lasts from the window
 start to the last selected message; with `loop` the next pass starts right after it (at least
-1 ms later), as `ros2 bag play --loop` does.
+1 ms later), as `ros2 bag play --loop` does.  A `latched` (transient-local) topic whose last
+message before the window start is among the messages given plays it at the window start, so that
+a window cut after it still serves it (a robot description, the formation reference).
 """
 from __future__ import annotations
 
@@ -37,7 +39,7 @@ class Entry:
 class ReplaySchedule:
     def __init__(self, messages, rate: float = 1.0, start: float | None = None,
                  end: float | None = None, topics=None, loop: bool = False,
-                 bag_start_ns: int | None = None, exclude_topics=()):
+                 bag_start_ns: int | None = None, exclude_topics=(), latched=()):
         rate = float(rate)
         if not rate > 0 or not math.isfinite(rate):
             raise ValueError(f"rate {rate}: must be a positive finite factor")
@@ -54,13 +56,18 @@ class ReplaySchedule:
         self.bag_start_ns = int(bag_start_ns) if bag_start_ns is not None else first
         self.window_start_ns = self.bag_start_ns + (0 if start is None else round(start * 1e9))
         self.window_end_ns = None if end is None else self.bag_start_ns + round(end * 1e9)
-        entries = []
+        entries, before = [], {}
         for t, _, topic, typ, m in msgs:
-            if t < self.window_start_ns or (self.window_end_ns is not None and t > self.window_end_ns):
-                continue
             if (self.topics is not None and topic not in self.topics) or topic in exclude:
                 continue
+            if t < self.window_start_ns:
+                if topic in latched:
+                    before[topic] = Entry(topic, typ, t, m, 0.0)
+                continue
+            if self.window_end_ns is not None and t > self.window_end_ns:
+                continue
             entries.append(Entry(topic, typ, t, m, (t - self.window_start_ns) / 1e9 / rate))
+        entries = sorted(before.values(), key=lambda e: e.log_time_ns) + entries
         self.entries = entries
         last = entries[-1].offset_s if entries else 0.0
         self.duration_s = last                                  # wall length of one pass
@@ -109,7 +116,8 @@ class ReplaySchedule:
 def qos_from_yaml(text: str, topic: str = ""):
     """transport QosProfile for the first publisher in rosbag2 `offered_qos_profiles` YAML."""
     from hybrid_team_control.transport import qos
-    if topic == "/formation/reference" and not text:
+    from hybrid_team_control.runtime.agent_topics import is_latched_topic
+    if (topic == "/formation/reference" or is_latched_topic(topic)) and not text:
         return qos.LATCHED
     if not text:
         return qos.CLOCK_PUBLISHER if topic == CLOCK_TOPIC else qos.STREAM
