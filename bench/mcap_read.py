@@ -22,8 +22,9 @@ import os
 import shutil
 import sys
 import tempfile
-import time
 from pathlib import Path
+
+from timing import best_of
 
 
 def _ours(p: Path, complete: bool) -> dict:
@@ -51,15 +52,6 @@ def _same(a: dict, b: dict) -> bool:
     return all(sorted(zip(a[c][0], a[c][1])) == sorted(zip(b[c][0], b[c][1])) for c in a)
 
 
-def _timed(fn, repeat: int):
-    best, value = None, None
-    for _ in range(max(1, repeat)):
-        t0 = time.perf_counter()
-        value = fn()
-        dt = time.perf_counter() - t0
-        best = dt if best is None else min(best, dt)
-    return best, value
-
 
 PATHS = {
     "ours, complete (chunk index)": lambda p: _ours(p, True),
@@ -86,7 +78,7 @@ def main(argv=None) -> int:
     print(f"{p}: {p.stat().st_size / 1e6:.1f} MB; load average {os.getloadavg()[0]:.1f}")
     results = {}
     for name, fn in PATHS.items():
-        dt, got = _timed(lambda fn=fn: fn(p), a.repeat)
+        dt, got = best_of(lambda fn=fn: fn(p), a.repeat)
         n = sum(len(v[0]) for v in got.values())
         results[name] = (dt, got)
         print(f"  {name:32s} {dt:7.3f} s  {n / dt / 1e3:8.0f} k messages/s  ({n} messages)")

@@ -36,6 +36,7 @@ import numpy as np
 from hybrid_team_sim.recording.bag import bag_info, iter_messages, load_run
 from hybrid_team_sim.report import report as _report
 from hybrid_team_sim.report.metrics import compute_metrics
+from timing import best_of
 
 
 def _differences(a, b, path="run", out=None) -> list:
@@ -58,15 +59,6 @@ def _differences(a, b, path="run", out=None) -> list:
         out.append(path)
     return out
 
-
-def _timed(fn, repeat=1):
-    best, value = None, None
-    for _ in range(max(1, repeat)):
-        t0 = time.perf_counter()
-        value = fn()
-        dt = time.perf_counter() - t0
-        best = dt if best is None else min(best, dt)
-    return best, value
 
 
 def _hybrid_team() -> list:
@@ -94,11 +86,11 @@ def main(argv=None) -> int:
           f"{bag.stat().st_size / 2**20:.1f} MiB{' (truncated)' if info.truncated else ''}")
     print(f"load average {la[0]:.2f} {la[1]:.2f} {la[2]:.2f} on {os.cpu_count()} cores\n")
 
-    t_fast, run_fast = _timed(lambda: load_run(bag, decoder="codec"), args.repeat)
-    t_ref, run_ref = _timed(lambda: load_run(bag, decoder="rosbags"))
+    t_fast, run_fast = best_of(lambda: load_run(bag, decoder="codec"), args.repeat)
+    t_ref, run_ref = best_of(lambda: load_run(bag, decoder="rosbags"))
     gc.disable()                      # the reference decoder without the cyclic GC's full passes
     try:
-        t_ref_nogc, _ = _timed(lambda: load_run(bag, decoder="rosbags"))
+        t_ref_nogc, _ = best_of(lambda: load_run(bag, decoder="rosbags"))
     finally:
         gc.enable()
     print(f"{'load_run':<34}{'seconds':>10}{'messages/s':>14}")
@@ -117,7 +109,7 @@ def main(argv=None) -> int:
 
     label = _report.guess_label(run_fast) or "hinf"
     quiet = {"progress": None, "config": {"json_next_to_bag": False}}
-    t_rep, _ = _timed(lambda: _report.write_report({label: run_fast}, out / "inproc",
+    t_rep, _ = best_of(lambda: _report.write_report({label: run_fast}, out / "inproc",
                                                    {label: gains}, **quiet), args.repeat)
     print(f"{'write_report (metrics, figures, md)':<34}{t_rep:>10.3f}")
     print(f"{'load + write_report, rosbags':<34}{t_ref + t_rep:>10.3f}")
@@ -133,8 +125,8 @@ def main(argv=None) -> int:
         print(f"{'hybrid-team report (new process)':<34}{t_cli:>10.3f}   {status}")
 
     if args.iter:
-        t_ir, cnt_r = _timed(lambda: sum(1 for _ in iter_messages(bag, decoder="rosbags")))
-        t_if, cnt_f = _timed(lambda: sum(1 for _ in iter_messages(bag, decoder="codec")), args.repeat)
+        t_ir, cnt_r = best_of(lambda: sum(1 for _ in iter_messages(bag, decoder="rosbags")))
+        t_if, cnt_f = best_of(lambda: sum(1 for _ in iter_messages(bag, decoder="codec")), args.repeat)
         print(f"\n{'iter_messages (dicts, replay)':<34}{'seconds':>10}{'messages/s':>14}")
         print(f"{'  decoder=rosbags':<34}{t_ir:>10.3f}{cnt_r / t_ir:>14,.0f}")
         print(f"{'  decoder=codec':<34}{t_if:>10.3f}{cnt_f / t_if:>14,.0f}   ratio {t_ir / t_if:.1f}x")
