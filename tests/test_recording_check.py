@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from hybrid_team_control.runtime.scenario import load_scenario
+from hybrid_team_control.runtime.scenario_config import Respawn
 from hybrid_team_control.transport import create_node, qos
 from hybrid_team_sim.launcher import Launch
 
@@ -107,7 +108,7 @@ def test_an_incarnation_killed_before_reporting_stays_unverified_after_a_restart
     import subprocess
     L = _launch_with_lines({})
     ctrl, sim, others = _names(L)
-    L.started, L.respawn = True, {"enabled": True, "max_restarts": 1, "backoff": 0.0}
+    L.started, L.respawn = True, Respawn(enabled=True, max_restarts=1, backoff=0.0)
     p = next(q for q in L.procs if q.name == ctrl[0])
     p.popen = subprocess.Popen(["false"])
     p.popen.wait()

@@ -176,7 +176,8 @@ def test_replay_clock_serves_tf_and_a_cut_robot_description(vis_run, module_back
     _, bag, msgs, meta = vis_run
     dom = fresh_domain_id()          # not the run's: this process had a participant there (the injector)
     desc = "/team1/follower1/robot_description"
-    start_ns = min(meta["/tf"][0]) + 10 ** 9           # a window that cuts the description off
+    tf_t = meta["/tf"][0]                    # a window that cuts the description off and keeps
+    start_ns = min(tf_t) + (max(tf_t) - min(tf_t)) // 3    # 2/3 of /tf, however fast the run went
     t0 = min(min(t) for t, _ in meta.values())
     want = [m for m, t in zip(msgs["/tf"], meta["/tf"][0]) if t >= start_ns]
     node = create_node("viewer", domain_id=dom)
