@@ -14,8 +14,8 @@ Stages, per agent type (leader: tractor-trailer e in R^15; follower: biped e in 
              cutting planes as configured; every vertex certified with numpy
     naive    the same vertex matrices, D, A_-, g, Q~, R, Delta F, Delta eps, E, rho, margin and gain
              bound (W >= w_min I), written as (76)/(78): W and one Y_k per vertex, cp.bmat blocks, all
-             vertices at once, cvxpy + SCS with its defaults, one shot (bench/design_lmi.py's
-             `full-SCS`), certified with numpy like ours
+             vertices at once, the pole-region LMIs (N49) with the same Y_k, cvxpy + SCS with its
+             defaults, one shot (bench/design_lmi.py's `full-SCS`), certified with numpy like ours
 
 Each naive solve runs in its own subprocess with a wall-clock limit (--naive-limit): a solve that
 does not finish is reported as "> limit" and its speed-up as a lower bound.  With --naive-vertices k
@@ -39,6 +39,7 @@ from design_lmi import METHODS, _fmt, _rss_mb  # noqa: E402  (reuse, not copy)
 ROOT = Path(__file__).resolve().parents[1]
 LMI_KEYS = ("vertices_A", "D", "Am", "g", "Qt", "R", "delta_F", "delta_eps", "lemma_rows", "w_min",
             "e0", "rho", "margin")
+OPTIONAL_KEYS = ("pole_region",)   # the pole region of N49, where the design has one
 
 
 # ----------------------------------------------------------------------------- one LMI case (child)
@@ -51,7 +52,11 @@ def solve_case(path: str, kind: str, method: str, nv: int) -> dict:
     with np.load(path, allow_pickle=False) as z:
         a = {k: z[k] for k in z.files}
     A = a["vertices_A"][:nv] if nv else a["vertices_A"]
-    kw = dict(margin=float(a["margin"]), lemma_rows=a["lemma_rows"], w_min=float(a["w_min"]), progress=False)
+    from hybrid_team_control.design.lmi_regions import PoleRegion
+
+    region = PoleRegion.from_array(a["pole_region"]) if "pole_region" in a else None
+    kw = dict(margin=float(a["margin"]), lemma_rows=a["lemma_rows"], w_min=float(a["w_min"]), progress=False,
+              pole_region=region)
     if method == "naive":
         kw.update(METHODS["full-SCS"])                          # full (76), cvxpy + SCS defaults, one shot
     else:
@@ -174,7 +179,7 @@ def _side_by_side(ours: dict, agents, kinds, cp, n_init, add, args) -> tuple:
                 a = ours[agent]["arrays"][kind]
                 p = os.path.join(tmp, f"{agent}_{kind}.npz")
                 np.savez(p, cp=np.array(cp), cp_n_init=np.array(n_init), cp_add=np.array(add),
-                         **{k: a[k] for k in LMI_KEYS})
+                         **{k: a[k] for k in LMI_KEYS + OPTIONAL_KEYS if k in a})
                 nv = args.naive_vertices if 0 < args.naive_vertices < ours[agent]["L"] else 0
                 results[(agent, kind, "nv")] = nv
                 if nv:

@@ -94,7 +94,7 @@ def test_certificate_is_strictly_feasible_from_the_stored_arrays(artifacts, name
 
 
 @pytest.mark.parametrize("name", ARTIFACTS)
-def test_gains_are_the_certified_ones_and_respect_the_gain_bound(artifacts, name):
+def test_gains_are_the_certified_ones_and_their_poles_lie_in_the_region(artifacts, name):
     a = artifacts[name]
     keep = a["lmi_states"]
     n = a["K"].shape[2]
@@ -103,10 +103,12 @@ def test_gains_are_the_certified_ones_and_respect_the_gain_bound(artifacts, name
     np.testing.assert_allclose(a["K"][:, :, keep], K_lmi, rtol=1e-6, atol=1e-9)
     assert not np.any(a["K"][:, :, excluded])                  # scheduling parameters get no feedback
     cfg = yaml.safe_load(str(a["config_yaml"]))["agents"][str(a["agent_type"])]
-    assert max(np.linalg.norm(K, 2) for K in a["K"]) <= float(cfg["max_gain"]) * (1 + 1e-6)
-    for A, K in zip(a["vertices_A"], a["K"][:, :, keep]):     # every vertex loop is Hurwitz
+    alpha, h = cfg["pole_region"]["min_decay"], cfg["pole_region"]["sample_time"]
+    assert np.allclose(a["pole_region"], [alpha, 0.5 / h, 0.5 / h - alpha, h])   # [alpha, c, r, h] (N49)
+    c, r = 0.5 / h, 0.5 / h - alpha
+    for A, K in zip(a["vertices_A"], a["K"][:, :, keep]):     # every vertex loop has its poles in the region
         ev = np.linalg.eigvals(A + a["g"] @ K)
-        assert ev.real.max() < 0 and ev.real.min() > -2.0 / 0.01   # inside the 100 Hz ZOH limit (N21)
+        assert ev.real.max() < -alpha and np.abs(ev + c).max() < r and np.abs(ev).max() < 1.0 / h
 
 
 @pytest.mark.parametrize("agent, box, region", [("leader", 0.02, 0.02), ("follower", 0.15, 0.45)])

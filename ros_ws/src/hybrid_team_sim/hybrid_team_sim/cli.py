@@ -55,6 +55,16 @@ def _cmd_verify_gains(args) -> int:
         if pc:
             print(f"  with the gait's position correction k_x = {pc['gain']:g} 1/s (N29): max eigenvalue over "
                   f"the vertices {max(pc['max_eig']):+.6e}")
+        reg = rep.get("pole_region")
+        if reg:
+            if reg["max_eig"] is not None:
+                print(f"  pole region {reg['region']} (N49): max eigenvalue of its blocks over the vertices "
+                      f"{max(reg['max_eig']):+.6e}")
+            smp = reg.get("sampled")
+            if smp:
+                print(f"  zero-order hold at {1 / smp['sample_time']:g} Hz, {smp['n']} points of the LPV model: max "
+                      f"spectral radius {smp['max_spectral_radius']:.6f} (decay image {smp['decay_image']:.6f}), "
+                      f"max ||Phi + Gamma K||_P {smp['max_P_norm']:.6f}")
         print(f"  certificate: {'VALID' if rep['ok'] else 'NOT VALID'}")
         print("  " + format_region(load_artifact(path), str(path)).replace("\n", "\n  "))
         ok &= rep["ok"]

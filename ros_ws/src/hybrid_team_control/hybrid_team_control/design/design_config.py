@@ -20,6 +20,7 @@ from ..control.error_system import N_E0, N_EJ, N_REF
 from ..models.params import load_yaml
 from ..models.roles import FOLLOWER, LEADER, ROLES, TORQUE_SIZE
 from ..models.validation import require_keys
+from .lmi_regions import PoleRegion
 
 DESIGN_YAML_VERSION = 1      # the design YAML's `version`
 TOP_KEYS = ["version", "reference_rate", "rho", "solver", "margin", "coupling", "agents", "tp", "h2",
@@ -27,7 +28,7 @@ TOP_KEYS = ["version", "reference_rate", "rho", "solver", "margin", "coupling", 
 # model_error and lemma_rows per agent type default to the top-level values; model_error_coordinates
 # (where Delta F acts, N20) to every coordinate of the region
 AGENT_KEYS = ["model", "coupled_agents", "weights", "scheduling", "region", "lmi_exclude", "max_gain",
-              "model_error", "lemma_rows", "model_error_coordinates"]
+              "model_error", "lemma_rows", "model_error_coordinates", "pole_region"]
 REMOVED_KEYS = {"roster": "the per-agent roster files were never read at run time and are no longer written; "
                           "design YAML version 1 has no external users, so the key is refused rather than "
                           "ignored: delete it"}
@@ -60,24 +61,36 @@ def distinct_indices(items, where: str) -> None:
         raise ValueError(f"{where}: an index is scheduled twice")
 
 
+LINEARITY = ("auto", "affine", "nonlinear")
+MAX_AXIS_POINTS = 65
+_AXIS_KEYS = {"name", "index", "range", "points", "minus_index", "linearity", "sv_tol"}
+
+
 @dataclass(frozen=True)
 class ScheduledCoordinate:
     """One coordinate of the design region: p = e[index] - e[minus_index] (minus_index < 0: e[index])
     over [lower, upper], sampled on `points` grid points (TP grid (65); 2 for a `region` item, whose
-    coordinate varies in the error checks and the Delta F estimate but does not schedule)."""
+    coordinate varies in the error checks and the Delta F estimate but does not schedule).
+
+    TP options of a scheduling axis (issue 15): `linearity` auto (default: measured, design/
+    tp_sampling.py; an affine axis gets 2 points, one A does not depend on 1, a nonlinear one
+    `points`), affine (2 points) or nonlinear (`points`); `sv_tol` the HOSVD's relative singular-value
+    tolerance on this mode (default: tp.sv_tol)."""
     name: str
     index: int
     lower: float
     upper: float
     points: int
     minus_index: int = -1
+    linearity: str = "auto"
+    sv_tol: float | None = None
 
     @classmethod
     def parse(cls, m: Mapping, where: str, n: int) -> "ScheduledCoordinate":
         """`m` one item of `scheduling` (or of `region`, with points: 2 added) of an error state of size n."""
-        if not isinstance(m, dict) or not ({"name", "index", "range", "points"} <= set(m)
-                                           <= {"name", "index", "range", "points", "minus_index"}):
-            raise ValueError(f"{where}: expected keys name, index, range, points [, minus_index]")
+        if not isinstance(m, dict) or not ({"name", "index", "range", "points"} <= set(m) <= _AXIS_KEYS):
+            raise ValueError(f"{where}: expected keys name, index, range, points [, minus_index, linearity, "
+                             f"sv_tol]")
         i = int(m["index"])
         mi = int(m.get("minus_index", -1))
         if mi >= n or mi == i:
@@ -87,10 +100,19 @@ class ScheduledCoordinate:
         a, b = (float(v) for v in m["range"])
         if not (np.isfinite(a) and np.isfinite(b) and a < b):
             raise ValueError(f"{where}.range: need finite lower < upper, got {m['range']}")
-        points = int(m["points"])
-        if points < 2:
-            raise ValueError(f"{where}.points: need >= 2")
-        return cls(str(m["name"]), i, a, b, points, mi)
+        points = m["points"]
+        if not (_is_int(points) and 2 <= points <= MAX_AXIS_POINTS):
+            raise ValueError(f"{where}.points: need an integer >= 2 and <= {MAX_AXIS_POINTS}, got {points!r}")
+        lin, tol = m.get("linearity", "auto"), m.get("sv_tol")
+        if lin not in LINEARITY:
+            raise ValueError(f"{where}.linearity: expected auto (measured), affine (2 points) or nonlinear "
+                             f"(`points` points), got {lin!r}")
+        if lin == "affine" and points != 2:
+            raise ValueError(f"{where}.points: an affine axis is sampled at its 2 end points, got {points}")
+        if tol is not None and not (_is_number(tol) and 0 <= tol < 1):
+            raise ValueError(f"{where}.sv_tol: expected a relative singular-value tolerance in [0, 1), "
+                             f"got {tol!r}")
+        return cls(str(m["name"]), i, a, b, points, mi, lin, None if tol is None else float(tol))
 
 
 @dataclass(frozen=True)
@@ -146,6 +168,7 @@ class AgentConfig:
     model_error: str               # estimate | zero
     lemma_rows: str                # all | matched (N18)
     model_error_coordinates: tuple | None   # where Delta F acts (N20); None: the whole region
+    pole_region: PoleRegion | None = None   # closed-loop pole region of every vertex (N49)
 
     @property
     def n_error(self) -> int:
@@ -158,7 +181,7 @@ class AgentConfig:
         if not isinstance(m, dict):
             raise ValueError(f"{where}: expected a mapping, got {type(m).__name__}")
         a = {"region": [], "lmi_exclude": [], "max_gain": None, "model_error": top["model_error"],
-             "lemma_rows": top["lemma_rows"], "model_error_coordinates": None, **m}
+             "lemma_rows": top["lemma_rows"], "model_error_coordinates": None, "pole_region": None, **m}
         mg = a["max_gain"]
         if mg is not None and not (_is_number(mg) and mg > 0):
             raise ValueError(f"{where}.max_gain: expected a number > 0 (bound on ||K_k||, N21) or null")
@@ -177,12 +200,17 @@ class AgentConfig:
         scheduling = tuple(ScheduledCoordinate.parse(item, f"{where}.scheduling[{k}]", n)
                            for k, item in enumerate(_list(a["scheduling"], f"{where}.scheduling")))
         distinct_indices(scheduling, f"{where}.scheduling")
+        for k, item in enumerate(_list(a["region"], f"{where}.region")):
+            if isinstance(item, dict) and {"points", "linearity", "sv_tol"} & set(item):
+                raise ValueError(f"{where}.region[{k}]: points, linearity, sv_tol are TP options of a "
+                                 f"scheduling axis, not of a region coordinate")
         region = tuple(ScheduledCoordinate.parse(dict(item, points=2) if isinstance(item, dict) else item,
                                                  f"{where}.region[{k}]", n)
                        for k, item in enumerate(_list(a["region"], f"{where}.region")))
         distinct_indices(scheduling + region, f"{where}.region")
         return cls(kind, str(a["model"]), a["coupled_agents"], weights, scheduling, region, tuple(ex),
-                   None if mg is None else float(mg), model_error, lemma_rows, coords)
+                   None if mg is None else float(mg), model_error, lemma_rows, coords,
+                   PoleRegion.parse(a["pole_region"], f"{where}.pole_region"))
 
 
 @dataclass(frozen=True)

@@ -326,7 +326,7 @@ def _uncertified_reason(run: _Run, rec: dict, out: dict, cert: Certificate, work
     """Record a point's certificate in its attempt; None if the point is certified on the working
     set (and, for H2, the solver's lambda bounds e0^T W^-1 e0), else why it is not."""
     cmargin = run.cmargin
-    wmax = float(np.max(cert.max_eig[work]))
+    wmax = float(np.max(cert.violation[work]))
     rec["cert_max_eig_working"] = wmax
     rec["cert_max_eig_all"] = cert.max_block_eig
     rec["cert_min_eig_W"] = cert.min_eig_W
@@ -384,7 +384,8 @@ def _next_working_set(run: _Run, work, cert: Certificate, cutting_planes: bool, 
     """After a round: None if all L vertices are certified, else the working set with the most
     violated vertices added (cutting planes); raises when no further round can help."""
     d, cmargin, attempts = run.d, run.cmargin, run.attempts
-    bad = np.flatnonzero(~(cert.max_eig < -cmargin))
+    viol = cert.violation
+    bad = np.flatnonzero(~(viol < -cmargin))
     run.prog(f"round {run.rounds}: {len(work)} vertices imposed, certified max block eigenvalue "
              f"over all {d.L}: {cert.max_block_eig:+.3e} (vertex {cert.worst_vertex}), "
              f"{len(bad)} fail")
@@ -396,7 +397,7 @@ def _next_working_set(run: _Run, work, cert: Certificate, cutting_planes: bool, 
     if run.rounds >= max_rounds:
         _raise_if_uncertified(d, cert, cmargin, extra=f" after {run.rounds} cutting-plane rounds",
                               attempts=attempts)
-    new = [int(k) for k in bad[np.argsort(-cert.max_eig[bad])] if k not in set(work)]
+    new = [int(k) for k in bad[np.argsort(-viol[bad])] if k not in set(work)]
     if not new:  # violated vertices are already imposed: solver accuracy, ladder exhausted
         _raise_if_uncertified(d, cert, cmargin, attempts=attempts)
     return sorted(set(work) | set(new[:add_per_round]))
@@ -458,11 +459,14 @@ def synthesize_hinf(A, D, Am, g, Qt, R, dF, deps, rho, solver: str = "auto",
                     fallback: bool = True, escalate: bool = True, find_min_rho: bool = False,
                     rho_hi: float = 1e3, n_init: int = 4, add_per_round: int = 4,
                     max_rounds: int = 100, blas_threads: int | None = 1, lemma_rows=None,
-                    w_min: float = 0.0) -> LMIResult:
+                    w_min: float = 0.0, pole_region=None) -> LMIResult:
     """Robust H-inf PDC design, Theorem 3 / (76): find W > 0 (and Y_k) with all L blocks < 0.
 
     ``lemma_rows``: None for (76) as printed (the 2I of Lemma 1 with P = I/2); an (n, k) matrix E
     whose range contains the rows where Delta f~, Delta g~ act replaces 2I by 2 E E^T (N18).
+    ``pole_region``: a :class:`~.lmi_regions.PoleRegion`; its decay-rate and disk LMIs are imposed
+    at every vertex with the same W and certified with the blocks (N49).  ``w_min``: W >= w_min I
+    (the gain bound of N21).
 
     ``A`` (L, n, n), ``D`` (L, n, nv), ``Am`` (L, n, nx) (either may be None), ``g`` (n, m),
     ``Qt`` (n, n) PSD, ``R`` (m, m), ``dF`` (r, n) (scalar or vector: times I / diagonal),
@@ -486,6 +490,7 @@ def synthesize_hinf(A, D, Am, g, Qt, R, dF, deps, rho, solver: str = "auto",
     """
     d = _prepare("hinf", A, D, Am, g, Qt, R, dF, deps, rho, lemma_rows=lemma_rows)
     d.w_min = float(w_min)
+    d.region = pole_region
     kw = dict(solver=solver, formulation=formulation, margin=margin, certify_margin=certify_margin,
               vertex_subset=vertex_subset, cutting_planes=cutting_planes, verbose=verbose,
               progress=progress, solver_opts=solver_opts, fallback=fallback, n_init=n_init,
@@ -494,6 +499,7 @@ def synthesize_hinf(A, D, Am, g, Qt, R, dF, deps, rho, solver: str = "auto",
     try:
         res = _synthesize("hinf", d, **kw)
         res.lemma_rows = None if lemma_rows is None else np.asarray(lemma_rows, dtype=float)
+        res.pole_region = pole_region
         return res
     except InfeasibleDesign as exc:
         if not find_min_rho or not rho < rho_hi:
@@ -501,7 +507,7 @@ def synthesize_hinf(A, D, Am, g, Qt, R, dF, deps, rho, solver: str = "auto",
         try:
             srch = min_feasible_rho(A, D, Am, g, Qt, R, dF, deps, lo=float(rho), hi=rho_hi,
                                     tol=1e-2, lo_known_infeasible=True, lemma_rows=lemma_rows,
-                                    w_min=w_min, **kw)
+                                    w_min=w_min, pole_region=pole_region, **kw)
             extra = (f"; smallest feasible rho ~ {srch.rho:.4g} (bisection, infeasible at "
                      f"{srch.rho_infeasible:.4g})")
             exc.min_feasible_rho = srch.rho
@@ -518,7 +524,8 @@ def synthesize_h2(A, g, Qt, R, dF, deps, e0, solver: str = "auto",
                   *, certify_margin: float | None = None, solver_opts: dict | None = None,
                   fallback: bool = True, escalate: bool = True, n_init: int = 4,
                   add_per_round: int = 12, max_rounds: int = 100,
-                  blas_threads: int | None = 1, lemma_rows=None, w_min: float = 0.0) -> LMIResult:
+                  blas_threads: int | None = 1, lemma_rows=None, w_min: float = 0.0,
+                  pole_region=None) -> LMIResult:
     """H2 PDC design, Remark 5: minimise lambda s.t. (78) and ``[[lambda, e0^T], [e0, W]] >= 0``.
 
     The printed (80) ``[[lambda I, e0^T], [e0, -W]] < 0`` is misprinted (it forces lambda <
@@ -529,6 +536,7 @@ def synthesize_h2(A, g, Qt, R, dF, deps, e0, solver: str = "auto",
     """
     d = _prepare("h2", A, None, None, g, Qt, R, dF, deps, None, e0, lemma_rows=lemma_rows)
     d.w_min = float(w_min)
+    d.region = pole_region
     if d.e0 is None:
         raise ValueError("e0 is required")
     res = _synthesize("h2", d, solver=solver, formulation=formulation, margin=margin,
@@ -538,6 +546,7 @@ def synthesize_h2(A, g, Qt, R, dF, deps, e0, solver: str = "auto",
                        add_per_round=add_per_round, max_rounds=max_rounds, escalate=escalate,
                        blas_threads=blas_threads)
     res.lemma_rows = None if lemma_rows is None else np.asarray(lemma_rows, dtype=float)
+    res.pole_region = pole_region
     return res
 
 

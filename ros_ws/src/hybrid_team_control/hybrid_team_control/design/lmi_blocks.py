@@ -15,6 +15,7 @@ import math
 
 import numpy as np
 
+from .lmi_regions import region_max_eig
 from .lmi_results import Certificate, InfeasibleDesign, LMIResult
 
 _LAM_RTOL = 1e-5   # accepted relative shortfall of the solver's lambda below e0^T W^-1 e0
@@ -63,6 +64,8 @@ class _Data:
     C: np.ndarray        # (p, n)     factor of Qt + dF^T dF
     rho: float | None
     e0: np.ndarray | None
+    w_min: float = 0.0   # W >= w_min I (gain bound, N21)
+    region: object = None   # lmi_regions.PoleRegion (N49) or None
 
     @property
     def L(self) -> int:
@@ -212,7 +215,8 @@ def _certify(d: _Data, W: np.ndarray, Y: np.ndarray) -> Certificate:
     lam = None
     if d.e0 is not None:
         lam = float(d.e0 @ np.linalg.solve(W, d.e0)) if minW > 0 else math.inf
-    return Certificate(d.block_name, max_eig, minW, lam)
+    reg = region_max_eig(getattr(d, "region", None), W, Y, d.A, d.g)
+    return Certificate(d.block_name, max_eig, minW, lam, reg)
 
 
 def _gains(W: np.ndarray, Y: np.ndarray) -> np.ndarray:
@@ -224,7 +228,8 @@ def check_certificate(result: LMIResult, A, D, Am, g, Qt, R, dF, deps, rho=None,
                       required_margin: float | None = None, e0=None) -> Certificate:
     """Re-evaluate a design with numpy ``eigvalsh``; raise :class:`InfeasibleDesign` unless every
     vertex block has max eigenvalue < -required_margin and W has min eigenvalue > required_margin
-    (and, for H2, the solver's lambda >= e0^T W^{-1} e0).  ``D``, ``Am``, ``rho`` are ignored for
+    (and, for H2, the solver's lambda >= e0^T W^{-1} e0); the result's pole region (N49) is
+    re-checked with the blocks.  ``D``, ``Am``, ``rho`` are ignored for
     H2 results.  Default ``required_margin``: ``result.certify_margin``.  Returns the certificate.
     """
     kind = result.kind
@@ -233,6 +238,7 @@ def check_certificate(result: LMIResult, A, D, Am, g, Qt, R, dF, deps, rho=None,
     req = result.certify_margin if required_margin is None else float(required_margin)
     d = _prepare(kind, A, D if kind == "hinf" else None, Am if kind == "hinf" else None, g, Qt,
                  R, dF, deps, rho, e0, lemma_rows=getattr(result, "lemma_rows", None))
+    d.region = getattr(result, "pole_region", None)
     W = np.asarray(result.W, dtype=float)
     if W.shape != (d.n, d.n):
         raise ValueError(f"W has shape {W.shape}, expected {(d.n, d.n)}")
@@ -252,12 +258,16 @@ def _raise_if_uncertified(d: _Data, cert: Certificate, req: float, lam_solver=No
             f"W not positive definite: min eigenvalue {cert.min_eig_W:+.3e}{extra}", block="W",
             max_eig=-cert.min_eig_W, rho=d.rho, kind=d.kind, attempts=attempts)
     k = cert.worst_vertex
-    if not cert.max_eig[k] < -req:
-        nbad = int(np.sum(~(cert.max_eig < -req)))
+    viol = cert.violation
+    if not viol[k] < -req:
+        nbad = int(np.sum(~(viol < -req)))
+        in_region = cert.region_max_eig is not None and cert.region_max_eig[k] >= cert.max_eig[k]
+        block = "pole region" if in_region else d.block_name
+        what = f"the pole-region block ({d.region.describe()})" if in_region else f"the {d.block_name} block"
         raise InfeasibleDesign(
-            f"vertex {k}: max eigenvalue of the {d.block_name} block is {cert.max_eig[k]:+.2e} "
+            f"vertex {k}: max eigenvalue of {what} is {viol[k]:+.2e} "
             f"(must be < {-req:.1e}){rho_s}; {nbad} of {d.L} vertices fail{extra}",
-            vertex=k, block=d.block_name, max_eig=float(cert.max_eig[k]), rho=d.rho, kind=d.kind,
+            vertex=k, block=block, max_eig=float(viol[k]), rho=d.rho, kind=d.kind,
             attempts=attempts)
     if not cert.min_eig_W > req:
         raise InfeasibleDesign(

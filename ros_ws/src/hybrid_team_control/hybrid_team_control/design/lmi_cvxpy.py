@@ -12,7 +12,7 @@ import warnings
 
 import numpy as np
 
-from .lmi_blocks import _Data
+from .lmi_blocks import _Data, structured_Y
 
 
 def _cvxpy_model(d: _Data, idx, formulation: str, m_int: float):
@@ -70,6 +70,7 @@ def _cvxpy_model(d: _Data, idx, formulation: str, m_int: float):
     else:
         raise ValueError(f"formulation must be 'reduced' or 'full', got {formulation!r}")
     cons += blocks
+    cons += _region_constraints(d, idx, W, Ys, m_int)
     lam = None
     if d.kind == "h2":
         lam = cp.Variable(name="lambda")
@@ -80,6 +81,27 @@ def _cvxpy_model(d: _Data, idx, formulation: str, m_int: float):
     else:
         obj = cp.Minimize(0)
     return cp.Problem(obj, cons), W, Ys, lam, blocks
+
+
+def _region_constraints(d: _Data, idx, W, Ys, m_int: float) -> list:
+    """The pole-region LMIs of lmi_regions (N49): Y_k a variable ("full") or Y* ("reduced")."""
+    import cvxpy as cp
+
+    reg = getattr(d, "region", None)
+    if reg is None:
+        return []
+    n = d.n
+    Ystar = structured_Y(d.g, d.Rt)
+    out = []
+    for j, k in enumerate(idx):
+        X = d.A[k] @ W + d.g @ (Ys[j] if Ys else Ystar)          # A_cl,k W
+        if reg.decay_block:
+            out.append(X + X.T + 2.0 * reg.min_decay * W << -m_int * np.eye(n))
+        if reg.has_disk:
+            Xc = X + reg.disk_center * W
+            B = cp.bmat([[-reg.disk_radius * W, Xc.T], [Xc, -reg.disk_radius * W]])
+            out.append(B << -m_int * np.eye(2 * n))
+    return out
 
 
 _SCS_DEFAULTS = dict(eps_abs=1e-5, eps_rel=1e-5, max_iters=20000)

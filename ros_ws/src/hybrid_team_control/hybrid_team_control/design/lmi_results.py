@@ -31,14 +31,22 @@ class Certificate:
     max_eig: np.ndarray            # (L,) max eigenvalue of the full block at each vertex
     min_eig_W: float               # min eigenvalue of W
     lambda_: float | None = None   # H2: e0^T W^{-1} e0, the certified bound V(e0)
+    region_max_eig: np.ndarray | None = None   # (L,) max eigenvalue of the pole-region blocks (N49)
+
+    @property
+    def violation(self) -> np.ndarray:
+        """(L,) max eigenvalue over every block of each vertex ((76)/(78) and the pole region)."""
+        if self.region_max_eig is None:
+            return np.asarray(self.max_eig)
+        return np.maximum(self.max_eig, self.region_max_eig)
 
     @property
     def worst_vertex(self) -> int:
-        return int(np.argmax(self.max_eig))
+        return int(np.argmax(self.violation))
 
     @property
     def max_block_eig(self) -> float:
-        return float(np.max(self.max_eig))
+        return float(np.max(self.violation))
 
     @property
     def margin(self) -> float:
@@ -69,6 +77,7 @@ class LMIResult:
     notes: list[str] = dataclasses.field(default_factory=list)
     wall_time_s: float = 0.0
     lemma_rows: np.ndarray | None = None   # E of the 2 E E^T term (None: the paper's 2I)
+    pole_region: object = None     # lmi_regions.PoleRegion imposed with the blocks (None: none)
 
     @property
     def P(self) -> np.ndarray:

@@ -15,13 +15,14 @@ cvxopt is imported inside :meth:`_StructuredSDP.solve`: importing this module lo
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
-from .lmi_blocks import _Data
+from .lmi_blocks import _Data, structured_Y
 
 
 class _BlasThreads:
@@ -86,11 +87,74 @@ class _BlasThreads:
         return False
 
 
+@dataclasses.dataclass
+class _Family:
+    """One family of cones, a block per imposed vertex: ``-(G(W) + const + m I) >= 0`` with
+    ``G(W) = sum_j (U_j W V_j^T + V_j W U_j^T)``; U_j, V_j are (Ls, N, n) (or (N, n), shared)."""
+    name: str
+    N: int
+    pairs: list
+    const: np.ndarray            # (Ls, N, N)
+
+
+def _kron_like(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """M[(a,b),(c,d)] = sum_k P_k[b,c] Q_k[d,a]: tr(W P W' Q) = vec_r(W)^T M vec_r(W'), summed over k."""
+    Ls, n, _ = P.shape
+    nn = n * n
+    Gm = P.reshape(Ls, nn).T @ Q.reshape(Ls, nn)        # [(b,c),(d,a)]
+    return Gm.reshape(n, n, n, n).transpose(3, 0, 1, 2).reshape(nn, nn)
+
+
+def _main_family(d: _Data, idx, m_int: float) -> _Family:
+    """The reduced (76)/(78) blocks: U = [A_k; C], V = [I; 0], const = diag(2I + S_k + c0, -I)."""
+    n, C = d.n, d.C
+    p = C.shape[0]
+    N, Ls = n + p, len(idx)
+    U = np.empty((Ls, N, n))
+    U[:, :n, :] = d.A[idx]
+    U[:, n:, :] = C
+    E = np.zeros((N, n))
+    E[:n] = np.eye(n)
+    Kb = np.zeros((Ls, N, N))
+    Kb[:, :n, :n] = d.const[idx] + d.c0(m_int)
+    Kb[:, n:, n:] = -np.eye(p)
+    return _Family("main", N, [(U, E)], Kb)
+
+
+def _region_families(d: _Data, idx) -> list:
+    """The pole-region blocks (lmi_regions) with Y_k = Y*: decay U = A_k + alpha I, V = I; disk
+    (U1, V1) = ([-r/2 I; A_k + c I], [I; 0]), (U2, V2) = ([0; -r/2 I], [0; I])."""
+    reg = getattr(d, "region", None)
+    if reg is None:
+        return []
+    n, Ls = d.n, len(idx)
+    gY = d.g @ structured_Y(d.g, d.Rt)
+    out = []
+    if reg.decay_block:
+        out.append(_Family("decay", n, [(d.A[idx] + reg.min_decay * np.eye(n), np.eye(n))],
+                           np.broadcast_to(gY + gY.T, (Ls, n, n)).copy()))
+    if reg.has_disk:
+        r, c = reg.disk_radius, reg.disk_center
+        U1 = np.zeros((Ls, 2 * n, n))
+        U1[:, :n] = -0.5 * r * np.eye(n)
+        U1[:, n:] = d.A[idx] + c * np.eye(n)
+        U2 = np.zeros((2 * n, n))
+        U2[n:] = -0.5 * r * np.eye(n)
+        V1, V2 = np.zeros((2 * n, n)), np.zeros((2 * n, n))
+        V1[:n], V2[n:] = np.eye(n), np.eye(n)
+        K = np.zeros((2 * n, 2 * n))
+        K[n:, :n], K[:n, n:] = gY, gY.T
+        out.append(_Family("disk", 2 * n, [(U1, V1), (U2, V2)], np.broadcast_to(K, (Ls, 2 * n, 2 * n)).copy()))
+    return out
+
+
 class _StructuredSDP:
-    """Reduced (76)/(78) as a cvxopt ``conelp`` with matrix-free G and a structured KKT solver.
+    """Reduced (76)/(78) (and the pole-region LMIs, N49) as a cvxopt ``conelp`` with matrix-free G
+    and a structured KKT solver.
 
     Variables x = [upper-triangle entries of W (row-major), lambda (H2 only)].  Cones (all 's'):
-    W - m I >= 0;  -(block_k(W) + m I) >= 0 for k in idx;  H2: [[lambda, e0^T], [e0, W]] >= 0.
+    W - max(m, w_min) I >= 0;  for every family (main (76)/(78), decay, disk) and k in idx:
+    -(G_f,k(W) + const_f,k + m I) >= 0;  H2: [[lambda, e0^T], [e0, W]] >= 0.
     """
 
     def __init__(self, d: _Data, idx, m_int: float):
@@ -99,15 +163,9 @@ class _StructuredSDP:
         self.m = m_int
         n = d.n
         self.n = n
-        C = d.C
-        self.p = p = C.shape[0]
-        self.N = N = n + p
-        Ls = len(self.idx)
-        self.Ls = Ls
-        U = np.empty((Ls, N, n))
-        U[:, :n, :] = d.A[self.idx]
-        U[:, n:, :] = C
-        self.U = U
+        self.Ls = Ls = len(self.idx)
+        self.families = [_main_family(d, self.idx, m_int)] + _region_families(d, self.idx)
+        self.N = self.families[0].N
         self.h2 = d.kind == "h2"
         iu = np.triu_indices(n)
         self.iu = iu
@@ -121,19 +179,18 @@ class _StructuredSDP:
         self.TT = self.T.T.tocsr()
         self.diag_mask = ~offd
         # cone dims and offsets
-        self.sdims = [n] + [N] * Ls + ([n + 1] if self.h2 else [])
-        self.off_blocks = n * n
-        self.off_h2 = n * n + Ls * N * N
+        self.sdims = [n] + [f.N for f in self.families for _ in range(Ls)] + ([n + 1] if self.h2 else [])
+        offs, o = [], n * n
+        for f in self.families:
+            offs.append(o)
+            o += Ls * f.N * f.N
+        self.off_fam = offs
+        self.off_h2 = o
         self.K = sum(s * s for s in self.sdims)
-        # h
-        c0 = d.c0(m_int)
         h = np.zeros(self.K)
         h[:n * n] = (-max(m_int, getattr(d, "w_min", 0.0)) * np.eye(n)).ravel()   # W >= w_min I (N21)
-        Kb = np.zeros((Ls, N, N))
-        Kb[:, :n, :n] = d.const[self.idx] + c0
-        Kb[:, n:, n:] = -np.eye(p)
-        hb = -(Kb + m_int * np.eye(N))
-        h[self.off_blocks:self.off_h2] = hb.ravel()
+        for f, o in zip(self.families, offs):
+            h[o:o + Ls * f.N * f.N] = (-(f.const + m_int * np.eye(f.N))).ravel()
         if self.h2:
             H2 = np.zeros((n + 1, n + 1))
             H2[0, 1:] = d.e0
@@ -148,32 +205,33 @@ class _StructuredSDP:
         Wm[self.iu] = x[:self.nw]
         return Wm + np.triu(Wm, 1).T
 
+    @staticmethod
+    def _sym(flat, shape):
+        """Symmetric matrices from cvxopt's lower triangle, column-major (== row-major upper)."""
+        Z = flat.reshape(shape)
+        return np.triu(Z) + np.swapaxes(np.triu(Z, 1), -1, -2)
+
     def _split(self, z):
-        """Cones of a cvxopt vector as symmetric matrices (lower triangle, column-major)."""
-        n, N, Ls = self.n, self.N, self.Ls
+        """Cones of a cvxopt vector as symmetric matrices: (Z0, [Z_f (Ls, N, N)], Z2)."""
+        n, Ls = self.n, self.Ls
         z = np.asarray(z).reshape(-1)
-        # column-major lower triangle == row-major upper triangle of the reshaped array
-        Z0 = z[:n * n].reshape(n, n)
-        Z0 = np.triu(Z0) + np.triu(Z0, 1).T
-        Zb = z[self.off_blocks:self.off_h2].reshape(Ls, N, N)
-        Zb = np.triu(Zb) + np.transpose(np.triu(Zb, 1), (0, 2, 1))
-        Z2 = None
-        if self.h2:
-            Z2 = z[self.off_h2:].reshape(n + 1, n + 1)
-            Z2 = np.triu(Z2) + np.triu(Z2, 1).T
-        return Z0, Zb, Z2
+        Z0 = self._sym(z[:n * n], (n, n))
+        Zf = [self._sym(z[o:o + Ls * f.N * f.N], (Ls, f.N, f.N)) for f, o in zip(self.families, self.off_fam)]
+        Z2 = self._sym(z[self.off_h2:], (n + 1, n + 1)) if self.h2 else None
+        return Z0, Zf, Z2
 
     def _G(self, x):
         """Full symmetric cone components of G x (flat)."""
-        n, N = self.n, self.N
+        n, Ls = self.n, self.Ls
         W = self._mat_w(x)
         out = np.empty(self.K)
         out[:n * n] = (-W).ravel()
-        B = np.zeros((self.Ls, N, N))
-        UW = self.U @ W                        # (Ls, N, n) = [A_k W; C W]
-        B[:, :, :n] = UW
-        B[:, :n, :] += np.transpose(UW, (0, 2, 1))
-        out[self.off_blocks:self.off_h2] = B.ravel()
+        for f, o in zip(self.families, self.off_fam):
+            B = np.zeros((Ls, f.N, f.N))
+            for U, V in f.pairs:
+                UWV = (U @ W) @ np.swapaxes(V, -1, -2)
+                B += UWV + np.swapaxes(UWV, -1, -2)
+            out[o:o + Ls * f.N * f.N] = B.ravel()
         if self.h2:
             M = np.zeros((n + 1, n + 1))
             M[0, 0] = -x[self.nw]
@@ -181,12 +239,14 @@ class _StructuredSDP:
             out[self.off_h2:] = M.ravel()
         return out
 
-    def _GT(self, Z0, Zb, Z2):
+    def _GT(self, Z0, Zf, Z2):
         """G^T applied to symmetric cone matrices -> x coordinates."""
-        n = self.n
-        # sum_k U_k^T Z_k E + E^T Z_k U_k
-        Ls, N = self.Ls, self.N
-        M = self.U.reshape(Ls * N, n).T @ np.ascontiguousarray(Zb[:, :, :n]).reshape(Ls * N, n)
+        n, Ls = self.n, self.Ls
+        M = np.zeros((n, n))
+        for f, Z in zip(self.families, Zf):      # sum_k U_k^T Z_k V_k (+ its transpose below)
+            for U, V in f.pairs:
+                U3 = np.broadcast_to(U, (Ls, f.N, n))
+                M += U3.reshape(Ls * f.N, n).T @ np.ascontiguousarray(Z @ V).reshape(Ls * f.N, n)
         M = M + M.T - Z0
         lam = 0.0
         if self.h2:
@@ -208,42 +268,50 @@ class _StructuredSDP:
             vn *= beta
             vn += alpha * r
 
-    def kktsolver(self, Wd):
-        n, N, Ls = self.n, self.N, self.Ls
-
-        def np_mat(M, s):
-            return np.array(M, dtype=float).reshape(s, s)
-
-        rti = [np_mat(M, s) for M, s in zip(Wd["rti"], self.sdims)]
-        Zs = [R @ R.T for R in rti]          # (W^T W)^{-1} (v) = Z v Z
-        Z0 = Zs[0]
-        Zb = np.stack(Zs[1:1 + Ls])
-        RTb = np.stack(rti[1:1 + Ls])
-        # Schur complement H = G^T (W^T W)^{-1} G, assembled in vec_r(W) coordinates first
-        ZU = Zb @ self.U                                  # (Ls, N, n)
-        P1 = np.transpose(self.U, (0, 2, 1)) @ ZU          # U^T Z U
-        P2 = Zb[:, :n, :n]                                 # E^T Z E
-        P3 = ZU[:, :n, :]                                  # E^T Z U
-        nn = n * n
-        Gm = P1.reshape(Ls, nn).T @ P2.reshape(Ls, nn)     # [ab, cd] = sum P1_ab P2_cd
-        Gm += P3.reshape(Ls, nn).T @ np.transpose(P3, (0, 2, 1)).reshape(Ls, nn)
-        Hf = 2.0 * Gm.reshape(n, n, n, n).transpose(0, 2, 1, 3).reshape(nn, nn)
-        Hf += np.kron(Z0, Z0)
+    def _hessian(self, Z0, Zf, Z2) -> np.ndarray:
+        """H = G^T (W^T W)^{-1} G in x coordinates for the cone scalings Z (the Schur complement of
+        the KKT system): per family 2 sum_{i,j} [U_i^T Z U_j (x) V_j^T Z V_i + U_i^T Z V_j (x) U_j^T Z V_i]
+        (:func:`_kron_like` order), summed over the vertices with one GEMM each."""
+        n, Ls = self.n, self.Ls
+        Hf = np.kron(Z0, Z0)
+        for f, Z in zip(self.families, Zf):
+            ZU = [Z @ U for U, _ in f.pairs]
+            ZV = [Z @ V for _, V in f.pairs]
+            Ut = [np.swapaxes(np.broadcast_to(U, (Ls, f.N, n)), 1, 2) for U, _ in f.pairs]
+            Vt = [np.swapaxes(np.broadcast_to(V, (Ls, f.N, n)), 1, 2) for _, V in f.pairs]
+            Ps, Qs = [], []
+            for i in range(len(f.pairs)):
+                for j in range(len(f.pairs)):
+                    Ps += [Ut[i] @ ZU[j], Ut[i] @ ZV[j]]
+                    Qs += [Vt[j] @ ZV[i], Ut[j] @ ZV[i]]
+            Hf += 2.0 * _kron_like(np.concatenate(Ps), np.concatenate(Qs))
         if self.h2:
-            Z2 = Zs[-1]
             Hf += np.kron(Z2[1:, 1:], Z2[1:, 1:])
         Hw = self.TT @ (self.TT @ Hf.T).T                 # T^T Hf T
-        if self.h2:
-            Z2 = Zs[-1]
-            z = Z2[1:, 0]
-            cross = self.TT @ np.outer(z, z).ravel()
-            H = np.empty((self.nx, self.nx))
-            H[:self.nw, :self.nw] = Hw
-            H[:self.nw, -1] = cross
-            H[-1, :self.nw] = cross
-            H[-1, -1] = Z2[0, 0] ** 2
-        else:
-            H = Hw
+        if not self.h2:
+            return Hw
+        z = Z2[1:, 0]
+        cross = self.TT @ np.outer(z, z).ravel()
+        H = np.empty((self.nx, self.nx))
+        H[:self.nw, :self.nw] = Hw
+        H[:self.nw, -1] = cross
+        H[-1, :self.nw] = cross
+        H[-1, -1] = Z2[0, 0] ** 2
+        return H
+
+    def kktsolver(self, Wd):
+        n, Ls = self.n, self.Ls
+
+        rti = [np.array(M, dtype=float).reshape(s, s) for M, s in zip(Wd["rti"], self.sdims)]
+        Zs = [R @ R.T for R in rti]          # (W^T W)^{-1} (v) = Z v Z
+        Z0 = Zs[0]
+        Zf, RTf, o = [], [], 1
+        for f in self.families:
+            Zf.append(np.stack(Zs[o:o + Ls]))
+            RTf.append(np.stack(rti[o:o + Ls]))
+            o += Ls
+        Z2 = Zs[-1] if self.h2 else None
+        H = self._hessian(Z0, Zf, Z2)
         H = 0.5 * (H + H.T)
         try:
             cf = sla.cho_factor(H, lower=True, check_finite=False)
@@ -255,20 +323,21 @@ class _StructuredSDP:
         def f(x, y, z):
             xn = np.frombuffer(x, dtype=float)
             zn = np.frombuffer(z, dtype=float)
-            B0, Bb, B2 = self._split(zn)
+            B0, Bf, B2 = self._split(zn)
             S0 = Z0 @ B0 @ Z0
-            Sb = Zb @ Bb @ Zb
-            S2 = (Zs[-1] @ B2 @ Zs[-1]) if self.h2 else None
-            rhs = xn + self._GT(S0, Sb, S2)
+            Sf = [Z @ B @ Z for Z, B in zip(Zf, Bf)]
+            S2 = (Z2 @ B2 @ Z2) if self.h2 else None
+            rhs = xn + self._GT(S0, Sf, S2)
             ux = sla.cho_solve(cf, rhs, check_finite=False)
             Gu = self._G(ux)
             # z := W uz = W^{-T} (G ux - bz) = rti^T (G ux - bz) rti
             D0 = Gu[:n * n].reshape(n, n) - B0
             out = np.empty_like(zn)
             out[:n * n] = (rti[0].T @ D0 @ rti[0]).ravel()
-            Db = Gu[self.off_blocks:self.off_h2].reshape(Ls, N, N) - Bb
-            out[self.off_blocks:self.off_h2] = \
-                (np.transpose(RTb, (0, 2, 1)) @ Db @ RTb).ravel()
+            for fam, off, B, RT in zip(self.families, self.off_fam, Bf, RTf):
+                size = Ls * fam.N * fam.N
+                Db = Gu[off:off + size].reshape(Ls, fam.N, fam.N) - B
+                out[off:off + size] = (np.transpose(RT, (0, 2, 1)) @ Db @ RT).ravel()
             if self.h2:
                 D2 = Gu[self.off_h2:].reshape(n + 1, n + 1) - B2
                 out[self.off_h2:] = (rti2.T @ D2 @ rti2).ravel()
@@ -302,8 +371,8 @@ class _StructuredSDP:
             out["W"] = self._mat_w(x)
             out["lam"] = float(x[-1]) if self.h2 else None
         if sol["status"] == "primal infeasible" and sol["z"] is not None:
-            _, Zb, _ = self._split(np.asarray(sol["z"]).reshape(-1))
-            out["weights"] = np.trace(Zb, axis1=1, axis2=2)
+            _, Zf, _ = self._split(np.asarray(sol["z"]).reshape(-1))
+            out["weights"] = sum(np.trace(Z, axis1=1, axis2=2) for Z in Zf)
         return out
 
 
@@ -311,8 +380,9 @@ def _solve_structured(d, idx, m_int, solver_opts, verbose, prog, blas_threads=1)
     t0 = time.perf_counter()
     sdp = _StructuredSDP(d, idx, m_int)
     t_build = time.perf_counter() - t0
-    prog(f"CVXOPT_KKT reduced {d.kind}: {len(idx)} vertices, {sdp.nx} variables, blocks "
-         f"{sdp.N}x{sdp.N} (internal margin {m_int:.1e})")
+    fams = ", ".join(f"{f.name} {f.N}x{f.N}" for f in sdp.families)
+    prog(f"CVXOPT_KKT reduced {d.kind}: {len(idx)} vertices, {sdp.nx} variables, blocks {fams} "
+         f"(internal margin {m_int:.1e})")
     t1 = time.perf_counter()
     try:
         out = sdp.solve(verbose=verbose, options=solver_opts, blas_threads=blas_threads)

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import math
+import os
 import platform
 import sys
 import time
@@ -27,7 +29,11 @@ from ..artifact import artifact_name, load_artifact, write_artifact
 from ..control.error_system import FollowerErrorSystem, LeaderErrorSystem, default_reference_matrices
 from . import lmi, tp_model
 from .design_config import AgentConfig, DesignConfig, load_design
+from .lmi_regions import PoleRegion, region_max_eig
 from .lpv import AgentLPV, SchedulingBox, coupling_bound, estimate_model_error
+from .sampled_loop import sampled_region_check, tp_model_check
+
+SAMPLED_POINTS = 1000   # random region points of the sampled-loop check (N49)
 
 
 def _log(msg: str) -> None:
@@ -147,6 +153,7 @@ class _LMIData:
     w_min: float           # W >= w_min I (gain bound, N21)
     keep: np.ndarray       # the LMI state's error coordinates
     n_full: int            # size of the whole error state
+    region: PoleRegion | None = None   # closed-loop pole region (N49)
 
 
 def design_agent(agent: AgentDesign, cfg: DesignConfig, kinds=("hinf", "h2"), rng=None, progress=_log) -> dict:
@@ -162,30 +169,70 @@ def design_agent(agent: AgentDesign, cfg: DesignConfig, kinds=("hinf", "h2"), rn
         cert = res.certificate
         progress(f"{agent.kind}: {kind} certified with {res.solver}: max vertex eigenvalue "
                  f"{cert.max_block_eig:.3e}, min eig W {cert.min_eig_W:.3e}  [{t_lmi:.1f} s]")
-        out[kind] = _artifact_arrays(agent, cfg, kind, res, t_lmi, data, tps)
+        sampled = _sampled_stage(agent, kind, res, data, tps, rng, progress)
+        out[kind] = _artifact_arrays(agent, cfg, kind, res, t_lmi, data, tps, sampled)
     return out
+
+
+def _sampled_stage(agent: AgentDesign, kind: str, res, data: _LMIData, tps: _TPStage, rng, progress) -> dict | None:
+    """The designed loop discretised by the zero-order hold at the region's sample time, at random
+    points of the whole region (N49): the decay rate's image |z| < exp(-alpha h) is checked on every
+    sampled loop; InfeasibleDesign if one of them is not even stable."""
+    reg = data.region
+    if reg is None or reg.sample_time is None:
+        return None
+    t0 = time.perf_counter()
+    K = _expand_gains(res.K, data.keep, data.n_full)
+    chk = sampled_region_check(agent, tps.tp, K, res.W, data.keep, reg.sample_time, rng, n_points=SAMPLED_POINTS)
+    z_max = math.exp(-reg.min_decay * reg.sample_time)
+    n_decay = int(np.sum(chk["spectral_radius"] < z_max))
+    n_lyap = int(np.sum(chk["P_norm"] < 1.0))
+    progress(f"{agent.kind}: {kind} loop with a {1 / reg.sample_time:g} Hz zero-order hold at {chk['n']} random "
+             f"region points: max spectral radius {chk['max_spectral_radius']:.6f} (decay-rate image "
+             f"exp(-alpha h) = {z_max:.6f}: {n_decay}/{chk['n']} inside), ||Phi + Gamma K||_P < 1 at "
+             f"{n_lyap}/{chk['n']} (max {chk['max_P_norm']:.6f})  [{time.perf_counter() - t0:.1f} s]")
+    if not chk["max_spectral_radius"] < 1.0:
+        bad = int(np.sum(chk["spectral_radius"] >= 1.0))
+        raise lmi.InfeasibleDesign(
+            f"{agent.kind} {kind}: the zero-order-hold loop at {1 / reg.sample_time:g} Hz is unstable at {bad} of "
+            f"{chk['n']} region points (spectral radius up to {chk['max_spectral_radius']:.6f}): choose a smaller "
+            f"disk or region (pole_region, N49)", block="sampled loop", kind=kind)
+    chk.update(decay_image=z_max, inside_decay=n_decay, inside_lyapunov=n_lyap)
+    return chk
 
 
 def _tp_stage(agent: AgentDesign, cfg: DesignConfig, rng, progress) -> _TPStage:
     """Sampling A = d f~/d e over the scheduling box (65)-(66), the TP model transformation
-    (67)-(68) and its approximation errors."""
-    box, lpv = agent.box, agent.lpv
-    fun = lambda p: lpv.matrices(box.embed(np.asarray(p, float)))[0]
+    (67)-(68) and its approximation errors (issue 15 item 2, design/tp_sampling.py): each axis is
+    tested for linearity (affine: 2 points exact; nonlinear: its `points`), A is sampled by the
+    compiled batched Jacobian, the HOSVD (tp.sv_tol, or the axis' sv_tol) and the hull are taken on
+    the LMI state's block of A (N21), and the errors are measured on 1000 random points of the box
+    and of the whole region (all of A and the LMI block)."""
+    from . import tp_sampling
+    box = agent.box
+    acfg, tpc = cfg.agent(agent.kind), cfg.tp
+    opts = [(it.linearity, it.points, it.sv_tol) for it in acfg.scheduling]
     t0 = time.perf_counter()
-    progress(f"{agent.kind}: sampling A = d f~/d e on a {'x'.join(map(str, box.points))} grid "
-             f"over {box.names} and TP model transformation ...")
-    tpc = cfg.tp
-    tp = tp_model.tp_transform(fun, box.lower, box.upper, [int(n) for n in box.points],
-                               hull=tpc.hull, sv_tol=tpc.sv_tol, max_rank=tpc.max_rank,
-                               progress=tp_model.print_progress(f"{agent.kind} sampling"))
+    progress(f"{agent.kind}: linearity test per axis, sampling A = d f~/d e over {box.names} and TP model "
+             f"transformation (HOSVD sv_tol {tpc.sv_tol:g} unless set per axis, hull {tpc.hull}) ...")
+    tp, rep = tp_sampling.build_tp(agent.error_system, box, agent.region, agent.lmi_states, opts,
+                                   hull=tpc.hull, sv_tol=tpc.sv_tol, max_rank=tpc.max_rank, rng=0,
+                                   progress=tp_model.print_progress(f"{agent.kind} sampling"))
     t_tp = time.perf_counter() - t0
-    L = tp.vertices.shape[0]
-    err = tp.approximation_error(fun, n_points=1000, rng=rng)
+    for ax in rep["axes"]:
+        progress(f"{agent.kind}:   {ax['name']}: {ax['kind']} (deviation from the chord {ax['deviation']:.1e}), "
+                 f"{ax['points']} points, HOSVD rank kept {ax['kept']}/{ax['total']}, largest discarded "
+                 f"sv {ax['discarded_rel']:.2e} (relative), {tp.ranks[rep['axes'].index(ax)]} weights")
+    E = np.array([box.embed(rng.uniform(box.lower, box.upper)) for _ in range(1000)])
+    err = dict(tp_sampling.relative_errors(agent.error_system, tp, box, E, agent.lmi_states), tp_report=rep)
     err_region = region_approximation_error(agent, tp, rng, n_points=1000)
-    progress(f"{agent.kind}: TP model with L = {L} vertices (ranks {tp.ranks}), relative error on 1000 "
-             f"off-grid points: max {err['max']:.2e} mean {err['mean']:.2e}; over the whole region "
-             f"(unscheduled coordinates varying too): max {err_region['max']:.2e} mean {err_region['mean']:.2e}"
-             f"  [{t_tp:.1f} s]")
+    progress(f"{agent.kind}: TP model with L = {tp.n_vertices} vertices (ranks {tp.ranks}) from {rep['samples']} "
+             f"samples; on the grid: HOSVD bound {rep['hosvd_bound_rel']:.2e}, error {rep['grid_error_rel']:.2e} "
+             f"(relative, LMI block)  [{t_tp:.1f} s]")
+    progress(f"{agent.kind}: relative error on 1000 random points of the box: max {err['max']:.2e} mean "
+             f"{err['mean']:.2e} (LMI block {err['lmi_max']:.2e} / {err['lmi_mean']:.2e}); of the whole region: "
+             f"max {err_region['max']:.2e} mean {err_region['mean']:.2e} (LMI block {err_region['lmi_max']:.2e} / "
+             f"{err_region['lmi_mean']:.2e})  [{time.perf_counter() - t0:.1f} s]")
     return _TPStage(tp, err, err_region, t_tp)
 
 
@@ -237,9 +284,12 @@ def _lmi_data(agent: AgentDesign, cfg: DesignConfig, A: np.ndarray, rng, progres
     rho = cfg.rho
     E = g if acfg.lemma_rows == "matched" else None
     w_min = _gain_bound(agent, acfg, deps, progress)
+    if acfg.pole_region is not None:
+        progress(f"{agent.kind}: pole region of every vertex loop: {acfg.pole_region.describe()} (N49)")
     return _LMIData(A=A, D=np.broadcast_to(D_c, (L,) + D_c.shape), Am=np.broadcast_to(Am_c, (L,) + Am_c.shape),
                     D_c=D_c, Am_c=Am_c, g=g, Qt=agent.Qt[ix], e0=agent.e0[keep], dF=dF[ix], deps=deps,
-                    dF_coords=dF_coords, rho=rho, E=E, w_min=w_min, keep=keep, n_full=n_full)
+                    dF_coords=dF_coords, rho=rho, E=E, w_min=w_min, keep=keep, n_full=n_full,
+                    region=acfg.pole_region)
 
 
 def _solve_lmis(agent: AgentDesign, cfg: DesignConfig, kind: str, data: _LMIData, progress):
@@ -251,13 +301,13 @@ def _solve_lmis(agent: AgentDesign, cfg: DesignConfig, kind: str, data: _LMIData
     if kind == "hinf":
         return lmi.synthesize_hinf(data.A, data.D, data.Am, data.g, data.Qt, agent.R, data.dF, data.deps,
                                    data.rho, solver=cfg.solver, margin=cfg.margin,
-                                   lemma_rows=data.E, w_min=data.w_min, **cp)
+                                   lemma_rows=data.E, w_min=data.w_min, pole_region=data.region, **cp)
     return lmi.synthesize_h2(data.A, data.g, data.Qt, agent.R, data.dF, data.deps, data.e0, solver=cfg.solver,
-                             margin=cfg.margin, lemma_rows=data.E, w_min=data.w_min, **cp)
+                             margin=cfg.margin, lemma_rows=data.E, w_min=data.w_min, pole_region=data.region, **cp)
 
 
 def _artifact_arrays(agent: AgentDesign, cfg: DesignConfig, kind: str, res, t_lmi: float, data: _LMIData,
-                     tps: _TPStage) -> dict:
+                     tps: _TPStage, sampled: dict | None = None) -> dict:
     """The gain artifact of one design (layout: design/gains/README.md)."""
     cert, box, err, err_region = res.certificate, agent.box, tps.err, tps.err_region
     acfg = cfg.agent(agent.kind)
@@ -283,6 +333,15 @@ def _artifact_arrays(agent: AgentDesign, cfg: DesignConfig, kind: str, res, t_lm
         "created": np.array(_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")),
     }
     arrays.update({f"tp_{k}": v for k, v in tps.tp.to_arrays().items()})
+    if data.region is not None:       # N49: the region, its certificate and the sampled-loop check
+        arrays["pole_region"] = data.region.to_array()
+        arrays["cert_region_max_eig"] = np.asarray(cert.region_max_eig if cert.region_max_eig is not None
+                                                   else np.full(data.A.shape[0], -np.inf))
+    if sampled is not None:
+        # [points, h, max spectral radius, max ||.||_P, points inside exp(-alpha h), points with ||.||_P < 1]
+        arrays["sampled_check"] = np.array([sampled["n"], sampled["sample_time"], sampled["max_spectral_radius"],
+                                            sampled["max_P_norm"], sampled["inside_decay"],
+                                            sampled["inside_lyapunov"]], float)
     return arrays
 
 
@@ -295,15 +354,12 @@ def _expand_gains(K: np.ndarray, keep: np.ndarray, n: int) -> np.ndarray:
 
 def region_approximation_error(agent: AgentDesign, tp, rng, n_points: int = 1000) -> dict:
     """||A(e) - sum_k h_k(e) A_k|| / ||A(e)|| at random points of the whole region (scheduled and
-    unscheduled coordinates random), h from the scheduled coordinates only, as at run time."""
-    reg, box, lpv = agent.region, agent.box, agent.lpv
-    errs = []
-    for _ in range(n_points):
-        e = reg.embed(rng.uniform(reg.lower, reg.upper))
-        A = lpv.matrices(e)[0]
-        errs.append(np.linalg.norm(A - tp.evaluate(box.extract(e))) / max(np.linalg.norm(A), 1e-300))
-    errs = np.array(errs)
-    return {"max": float(errs.max()), "mean": float(errs.mean())}
+    unscheduled coordinates random), h from the scheduled coordinates only, as at run time: max /
+    mean over all of A and (lmi_max / lmi_mean) on the LMI state's block (batched Jacobians)."""
+    from . import tp_sampling
+    reg = agent.region
+    E = np.array([reg.embed(rng.uniform(reg.lower, reg.upper)) for _ in range(n_points)])
+    return tp_sampling.relative_errors(agent.error_system, tp, agent.box, E, agent.lmi_states)
 
 
 def _versions() -> dict:
@@ -314,6 +370,38 @@ def _versions() -> dict:
             "cvxpy": cvxpy.__version__, "pinocchio": pinocchio.__version__}
 
 
+def _design_one(path: str, agent_type: str, kinds: tuple) -> dict:
+    """One agent type's designs, in a worker process (progress to stderr, prefixed by the kind)."""
+    cfg = load_design(path)
+    return design_agent(build_agent(agent_type, cfg), cfg, kinds, progress=_log)
+
+
+def _design_all(path, cfg, agent_types, kinds, progress, jobs: int) -> dict:
+    """{agent_type: {kind: arrays}}: agent types in parallel processes when `jobs` > 1 (their LMIs are
+    independent, decentralized design), else one after the other in this process."""
+    if jobs > 1 and len(agent_types) > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+        progress(f"designing {', '.join(agent_types)} in {jobs} processes")
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
+            futures = {t: pool.submit(_design_one, str(path), t, tuple(kinds)) for t in agent_types}
+            return {t: f.result() for t, f in futures.items()}
+    return {t: design_agent(build_agent(t, cfg), cfg, kinds, progress=progress) for t in agent_types}
+
+
+def design_jobs(agent_types, progress) -> int:
+    """Worker processes for a design: one per agent type up to the cores (HYBRID_TEAM_DESIGN_JOBS
+    overrides; a custom progress callback keeps the design in this process)."""
+    env = os.environ.get("HYBRID_TEAM_DESIGN_JOBS")
+    if env is not None:
+        if not env.isdigit() or int(env) < 1:
+            raise ValueError(f"HYBRID_TEAM_DESIGN_JOBS={env!r}: expected an integer >= 1")
+        return int(env)
+    if progress is not _log:
+        return 1
+    return max(1, min(len(agent_types), os.cpu_count() or 1))
+
+
 def run_design(path: str | Path, out_dir: str | Path, agent_types=None, kinds=("hinf", "h2"),
                progress=_log) -> dict:
     cfg = load_design(path)
@@ -321,9 +409,9 @@ def run_design(path: str | Path, out_dir: str | Path, agent_types=None, kinds=("
     agent_types = list(agent_types or cfg.agent_types)
     summary = {}
     t0 = time.perf_counter()
+    designs = _design_all(path, cfg, agent_types, kinds, progress, design_jobs(agent_types, progress))
     for agent_type in agent_types:
-        agent = build_agent(agent_type, cfg)
-        for kind, arrays in design_agent(agent, cfg, kinds, progress=progress).items():
+        for kind, arrays in designs[agent_type].items():
             p = out_dir / artifact_name(agent_type, kind)
             write_artifact(p, arrays)
             summary[f"{agent_type}_{kind}"] = {
@@ -338,6 +426,29 @@ def run_design(path: str | Path, out_dir: str | Path, agent_types=None, kinds=("
 
 
 # ----------------------------------------------------------------------------- verification
+def _verify_region(a, keep: np.ndarray, path) -> dict:
+    """The pole-region blocks (N49) at every stored vertex, and the zero-order-hold loop of the stored
+    LPV model at its vertices and 1000 random scheduling points (fixed seed)."""
+    try:
+        reg = PoleRegion.from_array(a["pole_region"])
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
+    W, Y, A, g = a["W"], a["Y"], a["vertices_A"], a["g"]
+    eig = region_max_eig(reg, W, Y, A, g)
+    out = {"region": reg.describe(), "max_eig": None if eig is None else eig.tolist(), "ok": True}
+    if eig is not None:
+        out["ok"] = bool(np.max(eig) < 0)
+    if reg.sample_time is not None:
+        tp = tp_model.TPModel.from_arrays({k[3:]: v for k, v in a.items() if k.startswith("tp_")})
+        chk = tp_model_check(tp, a["K"], A, g, W, keep, reg.sample_time, np.random.default_rng(0))
+        out["sampled"] = {k: chk[k] for k in ("n", "sample_time", "max_spectral_radius", "max_P_norm")}
+        out["sampled"]["decay_image"] = z_max = math.exp(-reg.min_decay * reg.sample_time)
+        # on the LPV model the certificate covers, every sampled loop must contract ||.||_P and have
+        # its poles inside the decay rate's image
+        out["ok"] = out["ok"] and chk["max_P_norm"] < 1.0 and chk["max_spectral_radius"] < z_max
+    return out
+
+
 XR_TILDE = (21, 22, 23)       # X~_R of the follower error state e_j (44)
 
 
@@ -377,6 +488,9 @@ def verify_artifact(path: str | Path, position_gain: float | None = None) -> dic
     ok = bool(max(max_eig) < 0 and min_w > 0 and gains_ok)
     rep = {"kind": kind, "agent_type": str(a["agent_type"]), "max_eig": max_eig, "min_eig_W": min_w,
            "gains_match": gains_ok}
+    if "pole_region" in a:
+        rep["pole_region"] = _verify_region(a, keep, path)
+        ok = ok and rep["pole_region"]["ok"]
     if rep["agent_type"] == "follower":
         if position_gain is None:
             from ..control.gait_params import GaitParams

@@ -53,7 +53,9 @@ __all__ = [
     "hosvd",
     "print_progress",
     "sample",
+    "tp_from_tensor",
     "tp_transform",
+    "truncation_bound",
 ]
 
 HULL_KINDS = ("snnn", "ino", "cno")
@@ -220,17 +222,33 @@ def _fix_signs(U):
     return U * s
 
 
-def hosvd(tensor, n_params, sv_tol=1e-10, max_rank=None, verbose=False):
+def _constant_mode_svd(T3):
+    """Basis [1/sqrt(M), left singular vectors of the unfolding with its mean along the mode
+    removed] and the values [||projection on the constant||, singular values of the rest]: a
+    truncation of this basis keeps the constant, so the SN hull needs no extra weight."""
+    M = T3.shape[1]
+    u1 = np.full((M, 1), 1.0 / math.sqrt(M))
+    proj = np.matmul(u1.T, T3)                      # (a, 1, b)
+    V, s = _mode_svd(T3 - np.matmul(u1, proj))
+    V = V - u1 @ (u1.T @ V)                         # exactly orthogonal to the constant
+    V, _ = np.linalg.qr(V[:, : M - 1])
+    return np.column_stack([u1, V]), np.concatenate([[np.linalg.norm(proj)], s[: M - 1]])
+
+
+def hosvd(tensor, n_params, sv_tol=1e-10, max_rank=None, verbose=False, keep_constant=False):
     """Reduced HOSVD (67) on the first ``n_params`` modes (the matrix modes stay whole).
 
     For every mode ``n`` the unfolding ``A_n`` (``M_n x rest``) is analysed through its
     ``M_n x M_n`` Gram matrix with a recursive refinement of the small singular values
     (accurate to ~eps * sigma_max like a direct SVD, no unfolding copies); singular
-    values ``<= sv_tol * sigma_max(A_n)`` are discarded and at most ``max_rank`` (int or
+    values ``<= sv_tol * sigma_max(A_n)`` are discarded (``sv_tol``: a number or one per mode) and at most ``max_rank`` (int or
     per-mode sequence) are kept. Returns ``(core, U_list, sv_list)`` with
     ``tensor ~= core x_1 U_1 ... x_N U_N``; ``sv_list[n]`` holds all singular values of
     mode ``n`` (kept rank ``U_list[n].shape[1]``; ``sv_list[n][rank]`` is the largest
-    discarded one). ``verbose`` prints ranks and discarded values to stderr.
+    discarded one). ``verbose`` prints ranks and discarded values to stderr. With
+    ``keep_constant`` every mode's basis starts with the constant vector and the rest is the
+    HOSVD of the unfolding with its mean removed (values ``[||mean part||, sigma_1', ...]``, the
+    tolerance relative to the largest): the SN hull then needs no extra weighting function.
     """
     T = np.asarray(tensor, dtype=float)
     n_params = int(n_params)
@@ -238,7 +256,10 @@ def hosvd(tensor, n_params, sv_tol=1e-10, max_rank=None, verbose=False):
         raise ValueError(f"n_params={n_params} out of range for a {T.ndim}-D tensor")
     if not np.all(np.isfinite(T)):
         raise ValueError("tensor contains NaN/inf")
-    if not sv_tol >= 0:
+    sv_tols = [float(sv_tol)] * n_params if np.isscalar(sv_tol) else [float(t) for t in sv_tol]
+    if len(sv_tols) != n_params:
+        raise ValueError(f"sv_tol has {len(sv_tols)} entries, expected {n_params}")
+    if not all(t >= 0 for t in sv_tols):
         raise ValueError("sv_tol must be >= 0")
     if max_rank is None:
         max_ranks = [None] * n_params
@@ -255,13 +276,18 @@ def hosvd(tensor, n_params, sv_tol=1e-10, max_rank=None, verbose=False):
     for n in range(n_params):
         if T.shape[n] == 1:
             u, s = np.ones((1, 1)), np.array([np.linalg.norm(T)])
+        elif keep_constant:
+            u, s = _constant_mode_svd(_as3(T, n))
         else:
             u, s = _mode_svd(_as3(T, n))
-        rank = int(np.sum(s > sv_tol * s[0])) if s[0] > 0 else 1
+        smax = float(s.max())
+        rank = int(np.sum(s > sv_tols[n] * smax)) if smax > 0 else 1
+        if keep_constant and T.shape[n] > 1:
+            rank = 1 + int(np.sum(s[1:] > sv_tols[n] * smax))
         rank = max(rank, 1)
         if max_ranks[n] is not None:
             rank = min(rank, max_ranks[n])
-        U_list.append(_fix_signs(u[:, :rank]))
+        U_list.append(u[:, :rank] if keep_constant else _fix_signs(u[:, :rank]))
         sv_list.append(s)
         if verbose:
             disc = s[rank] if rank < s.size else 0.0
@@ -571,9 +597,24 @@ def tp_transform(fun, lower, upper, grid_sizes, hull="cno", sv_tol=1e-10, max_ra
     grids = [np.linspace(lo[n], up[n], m) if m > 1 else np.array([0.5 * (lo[n] + up[n])])
              for n, m in enumerate(sizes)]
     data = sample(fun, grids, progress=progress)
-    core, U_list, sv_list = hosvd(data, N, sv_tol=sv_tol, max_rank=max_rank)
-    mat_shape = data.shape[N:]
-    del data
+    return tp_from_tensor(data, lo, up, grids, hull=hull, sv_tol=sv_tol, max_rank=max_rank, rng=rng,
+                          hull_options=hull_options, scheduling=sched)[0]
+
+
+def tp_from_tensor(data, lower, upper, grids, hull="cno", sv_tol=1e-10, max_rank=None, rng=0,
+                   hull_options=None, scheduling=None, keep_constant=False):
+    """Steps 2-3 of the TP model transformation on a sampled tensor ``data`` (M_1, ..., M_N, rows,
+    cols) on ``grids``: :func:`hosvd` (``sv_tol`` a number or one per mode, ``max_rank``) and
+    :func:`convex_hull` per mode. Returns ``(TPModel, sv_list)`` (all singular values per mode)."""
+    lo, up = check_box(lower, upper)
+    N = lo.size
+    if str(hull).lower() not in HULL_KINDS:
+        raise ValueError(f"unknown hull kind {hull!r}, expected one of {HULL_KINDS}")
+    if len(grids) != N or tuple(np.asarray(data).shape[:N]) != tuple(len(g) for g in grids):
+        raise ValueError(f"data of shape {np.asarray(data).shape} does not fit grids of sizes "
+                         f"{[len(g) for g in grids]}")
+    core, U_list, sv_list = hosvd(data, N, sv_tol=sv_tol, max_rank=max_rank, keep_constant=keep_constant)
+    mat_shape = np.asarray(data).shape[N:]
     kept = tuple(U.shape[1] for U in U_list)
     disc = tuple(float(s[k]) if k < s.size else 0.0 for s, k in zip(sv_list, kept))
     weights = []
@@ -582,5 +623,12 @@ def tp_transform(fun, lower, upper, grid_sizes, hull="cno", sv_tol=1e-10, max_ra
         core = _mode_product(core, T, n)
         weights.append(W)
     vertices = core.reshape((-1,) + mat_shape)
-    return TPModel(lower=lo, upper=up, grids=grids, weights=weights, vertices=vertices,
-                   kept_ranks=kept, discarded=disc, hull=str(hull).lower(), scheduling=sched)
+    tp = TPModel(lower=lo, upper=up, grids=grids, weights=weights, vertices=vertices,
+                 kept_ranks=kept, discarded=disc, hull=str(hull).lower(), scheduling=scheduling)
+    return tp, sv_list
+
+
+def truncation_bound(sv_list, kept) -> float:
+    """HOSVD truncation bound on the sampled tensor: ||data - approx||_F <= sqrt(sum over modes of
+    the discarded sigma^2) (De Lathauwer et al. 2000, property 10)."""
+    return float(math.sqrt(sum(float(np.sum(np.asarray(s)[k:] ** 2)) for s, k in zip(sv_list, kept))))
