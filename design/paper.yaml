@@ -101,3 +101,6 @@ agents:
     lmi_exclude: [9, 10, 11, 12, 13, 14, 15, 16]
     # Re(lambda) < -0.03 and |lambda + 50| < 49.97 (|lambda| < 1/h for the 100 Hz zero-order hold, N49)
     pole_region: {min_decay: 0.03, sample_time: 0.01}
+    # H2 only: W <= 1000 I, a floor on the gains; without it the H2 optimum leaves the position errors with
+    # weak feedback and every follower falls under the 60 s load (N51)
+    w_max: {h2: 1000.0}

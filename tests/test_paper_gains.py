@@ -184,7 +184,8 @@ def test_per_agent_options_default_to_the_top_level_ones(tmp_path):
 def test_follower_certificates_cover_the_gait_position_correction():
     """N29: the gait walks the body at xdot_d - k_x (X_R - X_d), which puts -k_x on the X~_R diagonal
     of every vertex matrix; the stored W, Y still satisfy (76) / (78) at every vertex with the gait's
-    default k_x. The check can fail: H2 with k_x = 5 does not hold."""
+    default k_x. The check can fail: H2 with k_x = 100 does not hold (measured 2026-12-22: H2 holds to
+    k_x = 50, H-inf to 100)."""
     from hybrid_team_control.design import pipeline as P
     from hybrid_team_control.control.gait import GaitParams
     for kind in ("hinf", "h2"):
@@ -192,7 +193,7 @@ def test_follower_certificates_cover_the_gait_position_correction():
         pc = rep["position_correction"]
         assert pc["gain"] == GaitParams().position_gain == 0.5
         assert len(pc["max_eig"]) == 128 and max(pc["max_eig"]) < 0 and rep["ok"]
-    bad = P.verify_artifact(GAINS / "follower_h2.npz", position_gain=5.0)
+    bad = P.verify_artifact(GAINS / "follower_h2.npz", position_gain=100.0)
     assert max(bad["position_correction"]["max_eig"]) > 0 and not bad["ok"]
     assert "position_correction" not in P.verify_artifact(GAINS / "leader_hinf.npz")
     assert "position_correction" not in P.verify_artifact(GAINS / "follower_hinf.npz", position_gain=0.0)

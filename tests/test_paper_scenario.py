@@ -34,11 +34,12 @@ def test_both_runs_complete_without_timeouts(demo):
         assert s["completed"] and res[kind]["died"] == []
         assert sum(s["misses"].values()) == 0 and len(s["misses"]) == 21
     assert not res["hinf"]["summary"]["failed"]
+    assert not res["h2"]["summary"]["failed"]       # H2 with its gain floor holds under the load too (N51)
 
 
 def test_every_agent_error_falls_below_thresholds_under_hinf(demo):
     """H-inf only: the H2 gains (Remark 5, no disturbance in the design) are not asked to hold the
-    formation under the step load; in the full run H2 followers diverge during 60-65 s."""
+    formation as tightly under the step load (they no longer diverge: N51)."""
     _, _, m = demo
     for kind in ("hinf",):
         agents = m["runs"][kind]["agents"]

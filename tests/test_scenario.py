@@ -160,8 +160,8 @@ def test_the_gait_section_sets_the_followers_gait(tmp_path):
     ctrl = AgentController.create(spec.agent_id, "follower", spec.gains["hinf"], sc0.control_period,
                                   gait_params=sc0.gait_params)
     assert ctrl.es.gait.params.position_gain == 0.0
-    with pytest.raises(ScenarioError, match=r"gait.position_gain 5: the h2 follower certificate .* does not hold"):
-        load_scenario(_write(tmp_path, lambda c: (c.update(gait={"position_gain": 5.0}), c["gains"].update(kind="h2")),
+    with pytest.raises(ScenarioError, match=r"gait.position_gain 100: the h2 follower certificate .* does not hold"):
+        load_scenario(_write(tmp_path, lambda c: (c.update(gait={"position_gain": 100.0}), c["gains"].update(kind="h2")),
                              gains_dir=committed))
     load_scenario(_write(tmp_path, lambda c: c.update(gait={"position_gain": 2.0}), gains_dir=committed))   # H-inf holds
 

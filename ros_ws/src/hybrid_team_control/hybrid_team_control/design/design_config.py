@@ -28,7 +28,7 @@ TOP_KEYS = ["version", "reference_rate", "rho", "solver", "margin", "coupling", 
 # model_error and lemma_rows per agent type default to the top-level values; model_error_coordinates
 # (where Delta F acts, N20) to every coordinate of the region
 AGENT_KEYS = ["model", "coupled_agents", "weights", "scheduling", "region", "lmi_exclude", "max_gain",
-              "model_error", "lemma_rows", "model_error_coordinates", "pole_region"]
+              "model_error", "lemma_rows", "model_error_coordinates", "pole_region", "w_max"]
 REMOVED_KEYS = {"roster": "the per-agent roster files were never read at run time and are no longer written; "
                           "design YAML version 1 has no external users, so the key is refused rather than "
                           "ignored: delete it"}
@@ -154,6 +154,19 @@ def _model_error_options(c: Mapping, n: int | None, where: str) -> tuple:
     return c["model_error"], c["lemma_rows"], coords
 
 
+def _w_max(m, where: str) -> dict | None:
+    """w_max: {hinf: number, h2: number} (either may be left out): W <= w_max I for that design (N51)."""
+    if m is None:
+        return None
+    if not isinstance(m, dict) or not m or set(m) - {"hinf", "h2"}:
+        raise ValueError(f"{where}: expected a mapping {{hinf: number, h2: number}} (W <= w_max I per design kind, "
+                         f"N51), got {m!r}")
+    for k, v in m.items():
+        if not (_is_number(v) and math.isfinite(v) and v > 0):
+            raise ValueError(f"{where}.{k}: expected a number > 0, got {v!r}")
+    return {k: float(v) for k, v in m.items()}
+
+
 @dataclass(frozen=True)
 class AgentConfig:
     """agents.<kind>: one agent type's design (agents of a kind share it: the LMIs are decentralized)."""
@@ -169,6 +182,7 @@ class AgentConfig:
     lemma_rows: str                # all | matched (N18)
     model_error_coordinates: tuple | None   # where Delta F acts (N20); None: the whole region
     pole_region: PoleRegion | None = None   # closed-loop pole region of every vertex (N49)
+    w_max: dict | None = None      # {kind: bound}: W <= w_max I for that design kind (a floor on the gains, N51)
 
     @property
     def n_error(self) -> int:
@@ -181,7 +195,8 @@ class AgentConfig:
         if not isinstance(m, dict):
             raise ValueError(f"{where}: expected a mapping, got {type(m).__name__}")
         a = {"region": [], "lmi_exclude": [], "max_gain": None, "model_error": top["model_error"],
-             "lemma_rows": top["lemma_rows"], "model_error_coordinates": None, "pole_region": None, **m}
+             "lemma_rows": top["lemma_rows"], "model_error_coordinates": None, "pole_region": None,
+             "w_max": None, **m}
         mg = a["max_gain"]
         if mg is not None and not (_is_number(mg) and mg > 0):
             raise ValueError(f"{where}.max_gain: expected a number > 0 (bound on ||K_k||, N21) or null")
@@ -210,7 +225,7 @@ class AgentConfig:
         distinct_indices(scheduling + region, f"{where}.region")
         return cls(kind, str(a["model"]), a["coupled_agents"], weights, scheduling, region, tuple(ex),
                    None if mg is None else float(mg), model_error, lemma_rows, coords,
-                   PoleRegion.parse(a["pole_region"], f"{where}.pole_region"))
+                   PoleRegion.parse(a["pole_region"], f"{where}.pole_region"), _w_max(a["w_max"], f"{where}.w_max"))
 
 
 @dataclass(frozen=True)

@@ -451,6 +451,16 @@ def _synthesize_impl(kind, d: _Data, *, solver, formulation, margin, certify_mar
         work = new_work
 
 
+def _check_w_max(w_max, w_min) -> float | None:
+    """W <= w_max I (N51): a number above w_min, or None."""
+    if w_max is None:
+        return None
+    w_max = float(w_max)
+    if not (np.isfinite(w_max) and w_max > max(float(w_min), 0.0)):
+        raise ValueError(f"w_max must be a finite number > w_min = {float(w_min):g}, got {w_max!r}")
+    return w_max
+
+
 def synthesize_hinf(A, D, Am, g, Qt, R, dF, deps, rho, solver: str = "auto",
                     formulation: str = "reduced", margin: float = 1e-3,
                     vertex_subset: Sequence[int] | None = None, cutting_planes: bool = False,
@@ -459,14 +469,14 @@ def synthesize_hinf(A, D, Am, g, Qt, R, dF, deps, rho, solver: str = "auto",
                     fallback: bool = True, escalate: bool = True, find_min_rho: bool = False,
                     rho_hi: float = 1e3, n_init: int = 4, add_per_round: int = 4,
                     max_rounds: int = 100, blas_threads: int | None = 1, lemma_rows=None,
-                    w_min: float = 0.0, pole_region=None) -> LMIResult:
+                    w_min: float = 0.0, pole_region=None, w_max: float | None = None) -> LMIResult:
     """Robust H-inf PDC design, Theorem 3 / (76): find W > 0 (and Y_k) with all L blocks < 0.
 
     ``lemma_rows``: None for (76) as printed (the 2I of Lemma 1 with P = I/2); an (n, k) matrix E
     whose range contains the rows where Delta f~, Delta g~ act replaces 2I by 2 E E^T (N18).
     ``pole_region``: a :class:`~.lmi_regions.PoleRegion`; its decay-rate and disk LMIs are imposed
     at every vertex with the same W and certified with the blocks (N49).  ``w_min``: W >= w_min I
-    (the gain bound of N21).
+    (the gain bound of N21); ``w_max``: W <= w_max I (a floor on the gains, N51).
 
     ``A`` (L, n, n), ``D`` (L, n, nv), ``Am`` (L, n, nx) (either may be None), ``g`` (n, m),
     ``Qt`` (n, n) PSD, ``R`` (m, m), ``dF`` (r, n) (scalar or vector: times I / diagonal),
@@ -491,6 +501,7 @@ def synthesize_hinf(A, D, Am, g, Qt, R, dF, deps, rho, solver: str = "auto",
     d = _prepare("hinf", A, D, Am, g, Qt, R, dF, deps, rho, lemma_rows=lemma_rows)
     d.w_min = float(w_min)
     d.region = pole_region
+    d.w_max = _check_w_max(w_max, w_min)
     kw = dict(solver=solver, formulation=formulation, margin=margin, certify_margin=certify_margin,
               vertex_subset=vertex_subset, cutting_planes=cutting_planes, verbose=verbose,
               progress=progress, solver_opts=solver_opts, fallback=fallback, n_init=n_init,
@@ -507,7 +518,7 @@ def synthesize_hinf(A, D, Am, g, Qt, R, dF, deps, rho, solver: str = "auto",
         try:
             srch = min_feasible_rho(A, D, Am, g, Qt, R, dF, deps, lo=float(rho), hi=rho_hi,
                                     tol=1e-2, lo_known_infeasible=True, lemma_rows=lemma_rows,
-                                    w_min=w_min, pole_region=pole_region, **kw)
+                                    w_min=w_min, pole_region=pole_region, w_max=w_max, **kw)
             extra = (f"; smallest feasible rho ~ {srch.rho:.4g} (bisection, infeasible at "
                      f"{srch.rho_infeasible:.4g})")
             exc.min_feasible_rho = srch.rho
@@ -525,7 +536,7 @@ def synthesize_h2(A, g, Qt, R, dF, deps, e0, solver: str = "auto",
                   fallback: bool = True, escalate: bool = True, n_init: int = 4,
                   add_per_round: int = 12, max_rounds: int = 100,
                   blas_threads: int | None = 1, lemma_rows=None, w_min: float = 0.0,
-                  pole_region=None) -> LMIResult:
+                  pole_region=None, w_max: float | None = None) -> LMIResult:
     """H2 PDC design, Remark 5: minimise lambda s.t. (78) and ``[[lambda, e0^T], [e0, W]] >= 0``.
 
     The printed (80) ``[[lambda I, e0^T], [e0, -W]] < 0`` is misprinted (it forces lambda <
@@ -537,6 +548,7 @@ def synthesize_h2(A, g, Qt, R, dF, deps, e0, solver: str = "auto",
     d = _prepare("h2", A, None, None, g, Qt, R, dF, deps, None, e0, lemma_rows=lemma_rows)
     d.w_min = float(w_min)
     d.region = pole_region
+    d.w_max = _check_w_max(w_max, w_min)
     if d.e0 is None:
         raise ValueError("e0 is required")
     res = _synthesize("h2", d, solver=solver, formulation=formulation, margin=margin,

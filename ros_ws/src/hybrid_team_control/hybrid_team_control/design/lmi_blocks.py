@@ -65,6 +65,7 @@ class _Data:
     rho: float | None
     e0: np.ndarray | None
     w_min: float = 0.0   # W >= w_min I (gain bound, N21)
+    w_max: float | None = None   # W <= w_max I (a floor on the gains, N51)
     region: object = None   # lmi_regions.PoleRegion (N49) or None
 
     @property
@@ -216,7 +217,8 @@ def _certify(d: _Data, W: np.ndarray, Y: np.ndarray) -> Certificate:
     if d.e0 is not None:
         lam = float(d.e0 @ np.linalg.solve(W, d.e0)) if minW > 0 else math.inf
     reg = region_max_eig(getattr(d, "region", None), W, Y, d.A, d.g)
-    return Certificate(d.block_name, max_eig, minW, lam, reg)
+    maxW = float(np.linalg.eigvalsh(0.5 * (W + W.T))[-1])
+    return Certificate(d.block_name, max_eig, minW, lam, reg, maxW)
 
 
 def _gains(W: np.ndarray, Y: np.ndarray) -> np.ndarray:
@@ -269,6 +271,11 @@ def _raise_if_uncertified(d: _Data, cert: Certificate, req: float, lam_solver=No
             f"(must be < {-req:.1e}){rho_s}; {nbad} of {d.L} vertices fail{extra}",
             vertex=k, block=block, max_eig=float(viol[k]), rho=d.rho, kind=d.kind,
             attempts=attempts)
+    w_max = getattr(d, "w_max", None)
+    if w_max is not None and cert.max_eig_W is not None and not cert.max_eig_W < w_max:
+        raise InfeasibleDesign(
+            f"W <= w_max I fails: max eigenvalue of W {cert.max_eig_W:.6e} (must be < {w_max:g}){extra}",
+            block="W_max", max_eig=cert.max_eig_W - w_max, rho=d.rho, kind=d.kind, attempts=attempts)
     if not cert.min_eig_W > req:
         raise InfeasibleDesign(
             f"W >= margin I fails: min eigenvalue of W {cert.min_eig_W:+.3e} (must be > "

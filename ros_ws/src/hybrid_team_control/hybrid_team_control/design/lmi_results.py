@@ -32,6 +32,7 @@ class Certificate:
     min_eig_W: float               # min eigenvalue of W
     lambda_: float | None = None   # H2: e0^T W^{-1} e0, the certified bound V(e0)
     region_max_eig: np.ndarray | None = None   # (L,) max eigenvalue of the pole-region blocks (N49)
+    max_eig_W: float | None = None             # max eigenvalue of W (the W <= w_max I bound, N51)
 
     @property
     def violation(self) -> np.ndarray:

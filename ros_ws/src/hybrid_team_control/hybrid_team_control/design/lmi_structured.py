@@ -94,7 +94,11 @@ class _Family:
     name: str
     N: int
     pairs: list
-    const: np.ndarray            # (Ls, N, N)
+    const: np.ndarray            # (count, N, N): one block per imposed vertex, or one block
+
+    @property
+    def count(self) -> int:
+        return self.const.shape[0]
 
 
 def _kron_like(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
@@ -148,13 +152,22 @@ def _region_families(d: _Data, idx) -> list:
     return out
 
 
+def _upper_bound_family(d: _Data, m_int: float) -> list:
+    """W <= w_max I (N51): one block -(W - w_max I + m I) >= 0, i.e. U = I/2, V = I, const = -w_max I."""
+    w_max = getattr(d, "w_max", None)
+    if w_max is None:
+        return []
+    n = d.n
+    return [_Family("W_max", n, [(0.5 * np.eye(n), np.eye(n))], (-w_max * np.eye(n))[None])]
+
+
 class _StructuredSDP:
     """Reduced (76)/(78) (and the pole-region LMIs, N49) as a cvxopt ``conelp`` with matrix-free G
     and a structured KKT solver.
 
     Variables x = [upper-triangle entries of W (row-major), lambda (H2 only)].  Cones (all 's'):
     W - max(m, w_min) I >= 0;  for every family (main (76)/(78), decay, disk) and k in idx:
-    -(G_f,k(W) + const_f,k + m I) >= 0;  H2: [[lambda, e0^T], [e0, W]] >= 0.
+    -(G_f,k(W) + const_f,k + m I) >= 0;  W <= w_max I (one block);  H2: [[lambda, e0^T], [e0, W]] >= 0.
     """
 
     def __init__(self, d: _Data, idx, m_int: float):
@@ -163,8 +176,9 @@ class _StructuredSDP:
         self.m = m_int
         n = d.n
         self.n = n
-        self.Ls = Ls = len(self.idx)
-        self.families = [_main_family(d, self.idx, m_int)] + _region_families(d, self.idx)
+        self.Ls = len(self.idx)
+        self.families = ([_main_family(d, self.idx, m_int)] + _region_families(d, self.idx)
+                         + _upper_bound_family(d, m_int))
         self.N = self.families[0].N
         self.h2 = d.kind == "h2"
         iu = np.triu_indices(n)
@@ -179,18 +193,18 @@ class _StructuredSDP:
         self.TT = self.T.T.tocsr()
         self.diag_mask = ~offd
         # cone dims and offsets
-        self.sdims = [n] + [f.N for f in self.families for _ in range(Ls)] + ([n + 1] if self.h2 else [])
+        self.sdims = [n] + [f.N for f in self.families for _ in range(f.count)] + ([n + 1] if self.h2 else [])
         offs, o = [], n * n
         for f in self.families:
             offs.append(o)
-            o += Ls * f.N * f.N
+            o += f.count * f.N * f.N
         self.off_fam = offs
         self.off_h2 = o
         self.K = sum(s * s for s in self.sdims)
         h = np.zeros(self.K)
         h[:n * n] = (-max(m_int, getattr(d, "w_min", 0.0)) * np.eye(n)).ravel()   # W >= w_min I (N21)
         for f, o in zip(self.families, offs):
-            h[o:o + Ls * f.N * f.N] = (-(f.const + m_int * np.eye(f.N))).ravel()
+            h[o:o + f.count * f.N * f.N] = (-(f.const + m_int * np.eye(f.N))).ravel()
         if self.h2:
             H2 = np.zeros((n + 1, n + 1))
             H2[0, 1:] = d.e0
@@ -213,25 +227,25 @@ class _StructuredSDP:
 
     def _split(self, z):
         """Cones of a cvxopt vector as symmetric matrices: (Z0, [Z_f (Ls, N, N)], Z2)."""
-        n, Ls = self.n, self.Ls
+        n = self.n
         z = np.asarray(z).reshape(-1)
         Z0 = self._sym(z[:n * n], (n, n))
-        Zf = [self._sym(z[o:o + Ls * f.N * f.N], (Ls, f.N, f.N)) for f, o in zip(self.families, self.off_fam)]
+        Zf = [self._sym(z[o:o + f.count * f.N * f.N], (f.count, f.N, f.N)) for f, o in zip(self.families, self.off_fam)]
         Z2 = self._sym(z[self.off_h2:], (n + 1, n + 1)) if self.h2 else None
         return Z0, Zf, Z2
 
     def _G(self, x):
         """Full symmetric cone components of G x (flat)."""
-        n, Ls = self.n, self.Ls
+        n = self.n
         W = self._mat_w(x)
         out = np.empty(self.K)
         out[:n * n] = (-W).ravel()
         for f, o in zip(self.families, self.off_fam):
-            B = np.zeros((Ls, f.N, f.N))
+            B = np.zeros((f.count, f.N, f.N))
             for U, V in f.pairs:
                 UWV = (U @ W) @ np.swapaxes(V, -1, -2)
                 B += UWV + np.swapaxes(UWV, -1, -2)
-            out[o:o + Ls * f.N * f.N] = B.ravel()
+            out[o:o + f.count * f.N * f.N] = B.ravel()
         if self.h2:
             M = np.zeros((n + 1, n + 1))
             M[0, 0] = -x[self.nw]
@@ -241,12 +255,13 @@ class _StructuredSDP:
 
     def _GT(self, Z0, Zf, Z2):
         """G^T applied to symmetric cone matrices -> x coordinates."""
-        n, Ls = self.n, self.Ls
+        n = self.n
         M = np.zeros((n, n))
         for f, Z in zip(self.families, Zf):      # sum_k U_k^T Z_k V_k (+ its transpose below)
+            c = f.count
             for U, V in f.pairs:
-                U3 = np.broadcast_to(U, (Ls, f.N, n))
-                M += U3.reshape(Ls * f.N, n).T @ np.ascontiguousarray(Z @ V).reshape(Ls * f.N, n)
+                U3 = np.broadcast_to(U, (c, f.N, n))
+                M += U3.reshape(c * f.N, n).T @ np.ascontiguousarray(Z @ V).reshape(c * f.N, n)
         M = M + M.T - Z0
         lam = 0.0
         if self.h2:
@@ -272,13 +287,13 @@ class _StructuredSDP:
         """H = G^T (W^T W)^{-1} G in x coordinates for the cone scalings Z (the Schur complement of
         the KKT system): per family 2 sum_{i,j} [U_i^T Z U_j (x) V_j^T Z V_i + U_i^T Z V_j (x) U_j^T Z V_i]
         (:func:`_kron_like` order), summed over the vertices with one GEMM each."""
-        n, Ls = self.n, self.Ls
+        n = self.n
         Hf = np.kron(Z0, Z0)
         for f, Z in zip(self.families, Zf):
             ZU = [Z @ U for U, _ in f.pairs]
             ZV = [Z @ V for _, V in f.pairs]
-            Ut = [np.swapaxes(np.broadcast_to(U, (Ls, f.N, n)), 1, 2) for U, _ in f.pairs]
-            Vt = [np.swapaxes(np.broadcast_to(V, (Ls, f.N, n)), 1, 2) for _, V in f.pairs]
+            Ut = [np.swapaxes(np.broadcast_to(U, (f.count, f.N, n)), 1, 2) for U, _ in f.pairs]
+            Vt = [np.swapaxes(np.broadcast_to(V, (f.count, f.N, n)), 1, 2) for _, V in f.pairs]
             Ps, Qs = [], []
             for i in range(len(f.pairs)):
                 for j in range(len(f.pairs)):
@@ -300,16 +315,16 @@ class _StructuredSDP:
         return H
 
     def kktsolver(self, Wd):
-        n, Ls = self.n, self.Ls
+        n = self.n
 
         rti = [np.array(M, dtype=float).reshape(s, s) for M, s in zip(Wd["rti"], self.sdims)]
         Zs = [R @ R.T for R in rti]          # (W^T W)^{-1} (v) = Z v Z
         Z0 = Zs[0]
         Zf, RTf, o = [], [], 1
         for f in self.families:
-            Zf.append(np.stack(Zs[o:o + Ls]))
-            RTf.append(np.stack(rti[o:o + Ls]))
-            o += Ls
+            Zf.append(np.stack(Zs[o:o + f.count]))
+            RTf.append(np.stack(rti[o:o + f.count]))
+            o += f.count
         Z2 = Zs[-1] if self.h2 else None
         H = self._hessian(Z0, Zf, Z2)
         H = 0.5 * (H + H.T)
@@ -335,8 +350,8 @@ class _StructuredSDP:
             out = np.empty_like(zn)
             out[:n * n] = (rti[0].T @ D0 @ rti[0]).ravel()
             for fam, off, B, RT in zip(self.families, self.off_fam, Bf, RTf):
-                size = Ls * fam.N * fam.N
-                Db = Gu[off:off + size].reshape(Ls, fam.N, fam.N) - B
+                size = fam.count * fam.N * fam.N
+                Db = Gu[off:off + size].reshape(fam.count, fam.N, fam.N) - B
                 out[off:off + size] = (np.transpose(RT, (0, 2, 1)) @ Db @ RT).ravel()
             if self.h2:
                 D2 = Gu[self.off_h2:].reshape(n + 1, n + 1) - B2
@@ -372,7 +387,8 @@ class _StructuredSDP:
             out["lam"] = float(x[-1]) if self.h2 else None
         if sol["status"] == "primal infeasible" and sol["z"] is not None:
             _, Zf, _ = self._split(np.asarray(sol["z"]).reshape(-1))
-            out["weights"] = sum(np.trace(Z, axis1=1, axis2=2) for Z in Zf)
+            out["weights"] = sum(np.trace(Z, axis1=1, axis2=2) for Z, f in zip(Zf, self.families)
+                                 if f.count == self.Ls)
         return out
 
 

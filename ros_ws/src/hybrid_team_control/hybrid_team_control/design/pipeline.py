@@ -31,7 +31,7 @@ from . import lmi, tp_model
 from .design_config import AgentConfig, DesignConfig, load_design
 from .lmi_regions import PoleRegion, region_max_eig
 from .lpv import AgentLPV, SchedulingBox, coupling_bound, estimate_model_error
-from .sampled_loop import sampled_region_check, tp_model_check
+from .sampled_loop import off_vertex_blocks, sampled_region_check, tp_model_check
 
 SAMPLED_POINTS = 1000   # random region points of the sampled-loop check (N49)
 
@@ -198,6 +198,17 @@ def _sampled_stage(agent: AgentDesign, kind: str, res, data: _LMIData, tps: _TPS
             f"{chk['n']} region points (spectral radius up to {chk['max_spectral_radius']:.6f}): choose a smaller "
             f"disk or region (pole_region, N49)", block="sampled loop", kind=kind)
     chk.update(decay_image=z_max, inside_decay=n_decay, inside_lyapunov=n_lyap)
+    Rt = agent.R + data.deps ** 2 * np.eye(agent.R.shape[0])
+    Y0 = res.Y[0]                       # Y_k = Y* at every vertex (N18); the PDC sum is the same Y
+    if kind == "hinf":
+        fn = lambda A: lmi.hinf_lmi_blocks(res.W, Y0, A, data.D_c, data.Am_c, data.g, data.Qt, Rt, data.dF, data.rho, data.E)
+    else:
+        fn = lambda A: lmi.h2_lmi_blocks(res.W, Y0, A, data.g, data.Qt, Rt, data.dF, data.E)
+    off = off_vertex_blocks(chk.pop("A_list"), fn)
+    progress(f"{agent.kind}: {kind} {'(76)' if kind == 'hinf' else '(78)'} block with the stored W, Y at the "
+             f"Jacobians of the same region points: negative at {off['negative']}/{off['n']} (max eigenvalue "
+             f"{off['max_eig']:+.3e})")
+    chk.update(off_vertex=off)
     return chk
 
 
@@ -301,9 +312,19 @@ def _solve_lmis(agent: AgentDesign, cfg: DesignConfig, kind: str, data: _LMIData
     if kind == "hinf":
         return lmi.synthesize_hinf(data.A, data.D, data.Am, data.g, data.Qt, agent.R, data.dF, data.deps,
                                    data.rho, solver=cfg.solver, margin=cfg.margin,
-                                   lemma_rows=data.E, w_min=data.w_min, pole_region=data.region, **cp)
+                                   lemma_rows=data.E, w_min=data.w_min, pole_region=data.region,
+                                   w_max=_w_max(agent, cfg, kind, progress), **cp)
     return lmi.synthesize_h2(data.A, data.g, data.Qt, agent.R, data.dF, data.deps, data.e0, solver=cfg.solver,
-                             margin=cfg.margin, lemma_rows=data.E, w_min=data.w_min, pole_region=data.region, **cp)
+                             margin=cfg.margin, lemma_rows=data.E, w_min=data.w_min, pole_region=data.region,
+                             w_max=_w_max(agent, cfg, kind, progress), **cp)
+
+
+def _w_max(agent: AgentDesign, cfg: DesignConfig, kind: str, progress) -> float | None:
+    """The agent type's W <= w_max I bound for this design kind (N51), or None."""
+    w = (cfg.agent(agent.kind).w_max or {}).get(kind)
+    if w is not None:
+        progress(f"{agent.kind}: {kind}: W <= {w:g} I (a floor on the PDC gains, N51)")
+    return w
 
 
 def _artifact_arrays(agent: AgentDesign, cfg: DesignConfig, kind: str, res, t_lmi: float, data: _LMIData,
@@ -328,6 +349,7 @@ def _artifact_arrays(agent: AgentDesign, cfg: DesignConfig, kind: str, res, t_lm
         "approx_error_max": np.array(err["max"]), "approx_error_mean": np.array(err["mean"]),
         "region_error_max": np.array(err_region["max"]), "region_error_mean": np.array(err_region["mean"]),
         "solver": np.array(res.solver), "formulation": np.array(res.formulation),
+        "w_max": np.array(np.nan if (acfg.w_max or {}).get(kind) is None else acfg.w_max[kind]),
         "time_tp_s": np.array(tps.seconds), "time_lmi_s": np.array(t_lmi),
         "config_yaml": np.array(cfg.text), "versions": np.array(json.dumps(_versions())),
         "created": np.array(_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")),
@@ -342,6 +364,8 @@ def _artifact_arrays(agent: AgentDesign, cfg: DesignConfig, kind: str, res, t_lm
         arrays["sampled_check"] = np.array([sampled["n"], sampled["sample_time"], sampled["max_spectral_radius"],
                                             sampled["max_P_norm"], sampled["inside_decay"],
                                             sampled["inside_lyapunov"]], float)
+        off = sampled["off_vertex"]     # [points, points where the block is negative, its max eigenvalue]
+        arrays["off_vertex_check"] = np.array([off["n"], off["negative"], off["max_eig"]], float)
     return arrays
 
 
@@ -485,9 +509,12 @@ def verify_artifact(path: str | Path, position_gain: float | None = None) -> dic
     others = np.setdiff1d(np.arange(K.shape[2]), keep)
     gains_ok = (all(np.allclose(K[k][:, keep], Y[k] @ np.linalg.inv(W), rtol=1e-6, atol=1e-9) for k in range(L))
                 and not np.any(K[:, :, others]))
-    ok = bool(max(max_eig) < 0 and min_w > 0 and gains_ok)
+    max_w = float(np.linalg.eigvalsh(0.5 * (W + W.T)).max())
+    w_max = float(a["w_max"]) if "w_max" in a else float("nan")
+    w_max_ok = bool(np.isnan(w_max) or max_w < w_max)          # W <= w_max I (N51)
+    ok = bool(max(max_eig) < 0 and min_w > 0 and gains_ok and w_max_ok)
     rep = {"kind": kind, "agent_type": str(a["agent_type"]), "max_eig": max_eig, "min_eig_W": min_w,
-           "gains_match": gains_ok}
+           "max_eig_W": max_w, "w_max": w_max, "gains_match": gains_ok}
     if "pole_region" in a:
         rep["pole_region"] = _verify_region(a, keep, path)
         ok = ok and rep["pole_region"]["ok"]

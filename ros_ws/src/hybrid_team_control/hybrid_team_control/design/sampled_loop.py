@@ -37,7 +37,15 @@ def sampled_region_check(agent, tp, K_full: np.ndarray, W: np.ndarray, keep: np.
     K_list = [pdc_gain_at(tp, agent.box, K_full, e)[:, keep] for e in pts]
     out = sampled_loop_check(A_list, K_list, g, W, h)
     out["sample_time"] = float(h)
+    out["A_list"] = A_list
     return out
+
+
+def off_vertex_blocks(A_list, block_fn) -> dict:
+    """The (76)/(78) block with the stored W, Y at the Jacobians A(e) of region points instead of the
+    vertices (`block_fn(A) -> block`): where the certificate holds off the vertices (N20 (e), N49)."""
+    eig = np.array([float(np.linalg.eigvalsh(0.5 * (B + B.T))[-1]) for B in map(block_fn, A_list)])
+    return {"n": int(eig.size), "negative": int(np.sum(eig < 0)), "max_eig": float(eig.max()), "max_eigs": eig}
 
 
 def tp_model_check(tp, K_full: np.ndarray, A_vertices: np.ndarray, g: np.ndarray, W: np.ndarray,
