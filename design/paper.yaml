@@ -52,6 +52,8 @@ agents:
     model_error_coordinates: [4, 5, 7, 8, 13, 14]
     # Re(lambda) < -0.03 and |lambda + 50| < 49.97 (|lambda| < 1/h for the 100 Hz zero-order hold, N49)
     pole_region: {min_decay: 0.03, sample_time: 0.01}
+    # W block-diagonal between X_r and the errors: K has no X_r columns, so no reference-speed bias (N52)
+    decouple_reference: true
   follower:
     model: biped
     coupled_agents: 5            # N_i - 1 other followers of the team
@@ -95,7 +97,12 @@ agents:
       - {name: "v_leg y R", index: 29, range: [-0.3, 0.3]}
       - {name: "v_leg z R", index: 30, range: [-0.4, 0.4]}
       - {name: "w_leg R", index: 31, range: [-0.2, 0.2]}
-      - {name: "qdot ankles", index: 32, range: [-0.2, 0.2]}
+      # the ankle rates: A does not depend on them at all (measured to 1e-10, N52), so their box only
+      # sets the coupling bound; +-8 covers the gait (up to 6.6 rad/s measured)
+      - {name: "qdot ankle 1", index: 32, range: [-8.0, 8.0]}
+      - {name: "qdot ankle 2", index: 33, range: [-8.0, 8.0]}
+      - {name: "qdot ankle 3", index: 34, range: [-8.0, 8.0]}
+      - {name: "qdot ankle 4", index: 35, range: [-8.0, 8.0]}
     # the 8 task joints (hip yaw/roll/pitch, knee) are scheduling parameters, not LMI states: with
     # them (76) is infeasible for every rho (3 uncontrollable neutral modes, N21)
     lmi_exclude: [9, 10, 11, 12, 13, 14, 15, 16]
@@ -104,3 +111,6 @@ agents:
     # H2 only: W <= 1000 I, a floor on the gains; without it the H2 optimum leaves the position errors with
     # weak feedback and every follower falls under the 60 s load (N51)
     w_max: {h2: 1000.0}
+    # H-inf keeps the gain bound (W >= 1/(min R * 100) I): with the pole region alone ||K|| = 213 and
+    # the bipeds fall when the reference stops for 2.6 s (tests/test_closed_loop.py), with it they do not (N52)
+    max_gain: {hinf: 100.0}

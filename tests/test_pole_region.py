@@ -255,3 +255,45 @@ def test_bad_w_max_is_refused(tmp_path, value, message):
     p.write_text(yaml.safe_dump(cfg))
     with pytest.raises(ValueError, match="agents.follower.w_max" + ("" if "mapping" in message else r"\.") + ".*" + message):
         load_design(p)
+
+
+def test_block_diagonal_w_removes_the_reference_feedback_in_both_routes():
+    """w_blocks (N52): W[i, j] = 0 across blocks, so K = -Rt^-1 g^T W^-1 has zero columns on the block
+    that g does not reach (the reference-model states in the agents' designs)."""
+    ex = lmi.example_vertex_set(n=6, m=2, L=4, seed=4)
+    g = np.zeros((6, 2))
+    g[4:, :] = np.eye(2)                   # inputs on the last two rows, as g~_o = [0; I]
+    A = ex["A"].copy()
+    A[:, :2, :] = 0.0
+    A[:, :2, :2] = -3.0 * np.eye(2)        # an autonomous stable "reference" block
+    labels = np.array([0, 0, 1, 1, 1, 1])
+    for solver in ("CVXOPT_KKT", "CLARABEL"):
+        res = lmi.synthesize_hinf(A, ex["D"], ex["Am"], g, ex["Qt"], ex["R"], 0.0, 0.0, 8.0, margin=1e-3,
+                                  progress=False, solver=solver, w_blocks=labels)
+        assert np.abs(res.W[:2, 2:]).max() < 1e-9 and np.abs(res.K[:, :, :2]).max() < 1e-7
+        assert res.certificate.max_block_eig < 0
+    with pytest.raises(ValueError, match="w_blocks"):
+        lmi.synthesize_hinf(A, ex["D"], ex["Am"], g, ex["Qt"], ex["R"], 0.0, 0.0, 8.0, w_blocks=[0, 1], progress=False)
+
+
+def test_committed_leader_design_has_no_reference_feedback():
+    """decouple_reference (N52): the leader gains have zero columns on X_r (e[0:9]); the follower's do not."""
+    from hybrid_team_control.artifact import load_artifact
+    for kind in ("hinf", "h2"):
+        lead = load_artifact(GAINS / f"leader_{kind}.npz")
+        assert bool(lead["decouple_reference"]) and not np.any(lead["K"][:, :, :9])
+        assert np.abs(lead["W"][:9, 9:]).max() == 0.0
+        fol = load_artifact(GAINS / f"follower_{kind}.npz")
+        assert not bool(fol["decouple_reference"])
+
+
+def test_bad_decouple_reference_is_refused(tmp_path):
+    import yaml
+
+    from hybrid_team_control.design.design_config import load_design
+    cfg = yaml.safe_load((ROOT / "design" / "paper.yaml").read_text())
+    cfg["agents"]["leader"]["decouple_reference"] = "yes"
+    p = tmp_path / "d.yaml"
+    p.write_text(yaml.safe_dump(cfg))
+    with pytest.raises(ValueError, match="agents.leader.decouple_reference: expected true or false"):
+        load_design(p)

@@ -28,7 +28,8 @@ TOP_KEYS = ["version", "reference_rate", "rho", "solver", "margin", "coupling", 
 # model_error and lemma_rows per agent type default to the top-level values; model_error_coordinates
 # (where Delta F acts, N20) to every coordinate of the region
 AGENT_KEYS = ["model", "coupled_agents", "weights", "scheduling", "region", "lmi_exclude", "max_gain",
-              "model_error", "lemma_rows", "model_error_coordinates", "pole_region", "w_max"]
+              "model_error", "lemma_rows", "model_error_coordinates", "pole_region", "w_max",
+              "decouple_reference"]
 REMOVED_KEYS = {"roster": "the per-agent roster files were never read at run time and are no longer written; "
                           "design YAML version 1 has no external users, so the key is refused rather than "
                           "ignored: delete it"}
@@ -177,12 +178,13 @@ class AgentConfig:
     scheduling: tuple              # ScheduledCoordinate: the TP scheduling box
     region: tuple                  # ScheduledCoordinate (points 2): further coordinates that vary
     lmi_exclude: tuple             # error coordinates that are scheduling parameters, not LMI states (N20)
-    max_gain: float | None         # bound on ||K_k|| (N21)
+    max_gain: float | dict | None  # bound on ||K_k|| (N21); a mapping: per design kind (N52)
     model_error: str               # estimate | zero
     lemma_rows: str                # all | matched (N18)
     model_error_coordinates: tuple | None   # where Delta F acts (N20); None: the whole region
     pole_region: PoleRegion | None = None   # closed-loop pole region of every vertex (N49)
     w_max: dict | None = None      # {kind: bound}: W <= w_max I for that design kind (a floor on the gains, N51)
+    decouple_reference: bool = False   # W block-diagonal between X_r and the errors: no feedback on X_r (N52)
 
     @property
     def n_error(self) -> int:
@@ -196,9 +198,17 @@ class AgentConfig:
             raise ValueError(f"{where}: expected a mapping, got {type(m).__name__}")
         a = {"region": [], "lmi_exclude": [], "max_gain": None, "model_error": top["model_error"],
              "lemma_rows": top["lemma_rows"], "model_error_coordinates": None, "pole_region": None,
-             "w_max": None, **m}
+             "w_max": None, "decouple_reference": False, **m}
+        if not isinstance(a["decouple_reference"], bool):
+            raise ValueError(f"{where}.decouple_reference: expected true or false (a W block-diagonal between the "
+                             f"reference-model states and the errors, N52), got {a['decouple_reference']!r}")
         mg = a["max_gain"]
-        if mg is not None and not (_is_number(mg) and mg > 0):
+        if isinstance(mg, dict):       # per design kind (N52)
+            if not mg or set(mg) - {"hinf", "h2"} or not all(_is_number(v) and v > 0 for v in mg.values()):
+                raise ValueError(f"{where}.max_gain: expected a number > 0, {{hinf: number, h2: number}} (bound on "
+                                 f"||K_k||, N21) or null, got {mg!r}")
+            mg = {k: float(v) for k, v in mg.items()}
+        elif mg is not None and not (_is_number(mg) and mg > 0):
             raise ValueError(f"{where}.max_gain: expected a number > 0 (bound on ||K_k||, N21) or null")
         require_keys(a, AGENT_KEYS, where)
         n = ERROR_SIZE[kind]
@@ -224,8 +234,9 @@ class AgentConfig:
                        for k, item in enumerate(_list(a["region"], f"{where}.region")))
         distinct_indices(scheduling + region, f"{where}.region")
         return cls(kind, str(a["model"]), a["coupled_agents"], weights, scheduling, region, tuple(ex),
-                   None if mg is None else float(mg), model_error, lemma_rows, coords,
-                   PoleRegion.parse(a["pole_region"], f"{where}.pole_region"), _w_max(a["w_max"], f"{where}.w_max"))
+                   None if mg is None else (mg if isinstance(mg, dict) else float(mg)), model_error, lemma_rows, coords,
+                   PoleRegion.parse(a["pole_region"], f"{where}.pole_region"), _w_max(a["w_max"], f"{where}.w_max"),
+                   a["decouple_reference"])
 
 
 @dataclass(frozen=True)

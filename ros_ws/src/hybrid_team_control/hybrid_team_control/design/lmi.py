@@ -461,6 +461,16 @@ def _check_w_max(w_max, w_min) -> float | None:
     return w_max
 
 
+def _check_w_blocks(w_blocks, n: int) -> np.ndarray | None:
+    """(n,) integer block labels of a block-diagonal W (N52), or None."""
+    if w_blocks is None:
+        return None
+    b = np.asarray(w_blocks)
+    if b.shape != (n,) or b.dtype.kind not in "iu":
+        raise ValueError(f"w_blocks must be {n} integer block labels, got {b.dtype} {b.shape}")
+    return b.astype(int)
+
+
 def synthesize_hinf(A, D, Am, g, Qt, R, dF, deps, rho, solver: str = "auto",
                     formulation: str = "reduced", margin: float = 1e-3,
                     vertex_subset: Sequence[int] | None = None, cutting_planes: bool = False,
@@ -469,14 +479,16 @@ def synthesize_hinf(A, D, Am, g, Qt, R, dF, deps, rho, solver: str = "auto",
                     fallback: bool = True, escalate: bool = True, find_min_rho: bool = False,
                     rho_hi: float = 1e3, n_init: int = 4, add_per_round: int = 4,
                     max_rounds: int = 100, blas_threads: int | None = 1, lemma_rows=None,
-                    w_min: float = 0.0, pole_region=None, w_max: float | None = None) -> LMIResult:
+                    w_min: float = 0.0, pole_region=None, w_max: float | None = None,
+                    w_blocks=None) -> LMIResult:
     """Robust H-inf PDC design, Theorem 3 / (76): find W > 0 (and Y_k) with all L blocks < 0.
 
     ``lemma_rows``: None for (76) as printed (the 2I of Lemma 1 with P = I/2); an (n, k) matrix E
     whose range contains the rows where Delta f~, Delta g~ act replaces 2I by 2 E E^T (N18).
     ``pole_region``: a :class:`~.lmi_regions.PoleRegion`; its decay-rate and disk LMIs are imposed
     at every vertex with the same W and certified with the blocks (N49).  ``w_min``: W >= w_min I
-    (the gain bound of N21); ``w_max``: W <= w_max I (a floor on the gains, N51).
+    (the gain bound of N21); ``w_max``: W <= w_max I (a floor on the gains, N51); ``w_blocks``:
+    (n,) labels, W[i, j] = 0 unless the labels of i and j agree (block-diagonal W, N52).
 
     ``A`` (L, n, n), ``D`` (L, n, nv), ``Am`` (L, n, nx) (either may be None), ``g`` (n, m),
     ``Qt`` (n, n) PSD, ``R`` (m, m), ``dF`` (r, n) (scalar or vector: times I / diagonal),
@@ -502,6 +514,7 @@ def synthesize_hinf(A, D, Am, g, Qt, R, dF, deps, rho, solver: str = "auto",
     d.w_min = float(w_min)
     d.region = pole_region
     d.w_max = _check_w_max(w_max, w_min)
+    d.w_blocks = _check_w_blocks(w_blocks, d.n)
     kw = dict(solver=solver, formulation=formulation, margin=margin, certify_margin=certify_margin,
               vertex_subset=vertex_subset, cutting_planes=cutting_planes, verbose=verbose,
               progress=progress, solver_opts=solver_opts, fallback=fallback, n_init=n_init,
@@ -518,7 +531,8 @@ def synthesize_hinf(A, D, Am, g, Qt, R, dF, deps, rho, solver: str = "auto",
         try:
             srch = min_feasible_rho(A, D, Am, g, Qt, R, dF, deps, lo=float(rho), hi=rho_hi,
                                     tol=1e-2, lo_known_infeasible=True, lemma_rows=lemma_rows,
-                                    w_min=w_min, pole_region=pole_region, w_max=w_max, **kw)
+                                    w_min=w_min, pole_region=pole_region, w_max=w_max,
+                                    w_blocks=w_blocks, **kw)
             extra = (f"; smallest feasible rho ~ {srch.rho:.4g} (bisection, infeasible at "
                      f"{srch.rho_infeasible:.4g})")
             exc.min_feasible_rho = srch.rho
@@ -536,7 +550,7 @@ def synthesize_h2(A, g, Qt, R, dF, deps, e0, solver: str = "auto",
                   fallback: bool = True, escalate: bool = True, n_init: int = 4,
                   add_per_round: int = 12, max_rounds: int = 100,
                   blas_threads: int | None = 1, lemma_rows=None, w_min: float = 0.0,
-                  pole_region=None, w_max: float | None = None) -> LMIResult:
+                  pole_region=None, w_max: float | None = None, w_blocks=None) -> LMIResult:
     """H2 PDC design, Remark 5: minimise lambda s.t. (78) and ``[[lambda, e0^T], [e0, W]] >= 0``.
 
     The printed (80) ``[[lambda I, e0^T], [e0, -W]] < 0`` is misprinted (it forces lambda <
@@ -549,6 +563,7 @@ def synthesize_h2(A, g, Qt, R, dF, deps, e0, solver: str = "auto",
     d.w_min = float(w_min)
     d.region = pole_region
     d.w_max = _check_w_max(w_max, w_min)
+    d.w_blocks = _check_w_blocks(w_blocks, d.n)
     if d.e0 is None:
         raise ValueError("e0 is required")
     res = _synthesize("h2", d, solver=solver, formulation=formulation, margin=margin,

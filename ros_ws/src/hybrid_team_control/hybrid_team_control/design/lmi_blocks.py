@@ -66,6 +66,7 @@ class _Data:
     e0: np.ndarray | None
     w_min: float = 0.0   # W >= w_min I (gain bound, N21)
     w_max: float | None = None   # W <= w_max I (a floor on the gains, N51)
+    w_blocks: np.ndarray | None = None   # (n,) labels: W[i, j] = 0 unless w_blocks[i] == w_blocks[j] (N52)
     region: object = None   # lmi_regions.PoleRegion (N49) or None
 
     @property

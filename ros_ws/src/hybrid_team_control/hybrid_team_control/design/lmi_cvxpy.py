@@ -21,6 +21,10 @@ def _cvxpy_model(d: _Data, idx, formulation: str, m_int: float):
     n, m = d.n, d.m
     W = cp.Variable((n, n), symmetric=True, name="W")
     cons = [W >> max(m_int, getattr(d, "w_min", 0.0)) * np.eye(n)]   # gain bound (N21)
+    blocks = getattr(d, "w_blocks", None)
+    if blocks is not None:                                             # block-diagonal W (N52)
+        off = (blocks[:, None] != blocks[None, :]).astype(float)
+        cons.append(cp.multiply(off, W) == 0)
     if getattr(d, "w_max", None) is not None:
         cons.append(W << (d.w_max - m_int) * np.eye(n))                 # gain floor (N51)
     blocks = []

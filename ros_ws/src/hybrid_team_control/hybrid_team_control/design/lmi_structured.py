@@ -182,6 +182,10 @@ class _StructuredSDP:
         self.N = self.families[0].N
         self.h2 = d.kind == "h2"
         iu = np.triu_indices(n)
+        blocks = getattr(d, "w_blocks", None)
+        if blocks is not None:            # block-diagonal W: only the entries inside a block are variables
+            same = blocks[iu[0]] == blocks[iu[1]]
+            iu = (iu[0][same], iu[1][same])
         self.iu = iu
         self.nw = len(iu[0])
         self.nx = self.nw + (1 if self.h2 else 0)

@@ -26,7 +26,7 @@ from ..models.params import load_biped, load_tractor_trailer
 from ..models.tractor_trailer import TractorTrailer
 from ..artifact import FORMAT_VERSION as ARTIFACT_FORMAT_VERSION
 from ..artifact import artifact_name, load_artifact, write_artifact
-from ..control.error_system import FollowerErrorSystem, LeaderErrorSystem, default_reference_matrices
+from ..control.error_system import N_REF, FollowerErrorSystem, LeaderErrorSystem, default_reference_matrices
 from . import lmi, tp_model
 from .design_config import AgentConfig, DesignConfig, load_design
 from .lmi_regions import PoleRegion, region_max_eig
@@ -150,7 +150,7 @@ class _LMIData:
     dF_coords: np.ndarray  # coordinates Delta F acts on
     rho: float
     E: np.ndarray | None   # lemma rows (None: the 2I of (76) as printed)
-    w_min: float           # W >= w_min I (gain bound, N21)
+    w_min: dict            # {kind: w_min}: W >= w_min I (gain bound, N21)
     keep: np.ndarray       # the LMI state's error coordinates
     n_full: int            # size of the whole error state
     region: PoleRegion | None = None   # closed-loop pole region (N49)
@@ -266,15 +266,15 @@ def _model_error_bounds(agent: AgentDesign, acfg: AgentConfig, rng, progress) ->
     return dF, deps, dF_coords
 
 
-def _gain_bound(agent: AgentDesign, acfg: AgentConfig, deps: float, progress) -> float:
-    """w_min of W >= w_min I from the agent type's max_gain (0: no bound)."""
+def _gain_bound(agent: AgentDesign, acfg: AgentConfig, deps: float, progress, kind: str) -> float:
+    """w_min of W >= w_min I from the agent type's max_gain for design `kind` (0: no bound)."""
     # ||K_k|| = ||Rt^-1 g^T W^-1|| <= ||Rt^-1|| / lambda_min(W), Rt = R + deps^2 I (||g|| = 1):
     # W >= w_min I bounds the gain (N21; Rt rather than R, N20)
-    mg = acfg.max_gain
+    mg = acfg.max_gain.get(kind) if isinstance(acfg.max_gain, dict) else acfg.max_gain
     rt_min = float(np.linalg.eigvalsh(agent.R + deps ** 2 * np.eye(agent.R.shape[0])).min())
     w_min = 0.0 if mg is None else float(1.0 / (rt_min * float(mg)))
     if w_min:
-        progress(f"{agent.kind}: gain bound ||K|| <= {float(mg):g} -> W >= {w_min:.4g} I")
+        progress(f"{agent.kind}: {kind}: gain bound ||K|| <= {float(mg):g} -> W >= {w_min:.4g} I")
     return w_min
 
 
@@ -294,7 +294,7 @@ def _lmi_data(agent: AgentDesign, cfg: DesignConfig, A: np.ndarray, rng, progres
     D_c, Am_c = agent.D[keep], agent.Am[keep]
     rho = cfg.rho
     E = g if acfg.lemma_rows == "matched" else None
-    w_min = _gain_bound(agent, acfg, deps, progress)
+    w_min = {k: _gain_bound(agent, acfg, deps, progress, k) for k in ("hinf", "h2")}
     if acfg.pole_region is not None:
         progress(f"{agent.kind}: pole region of every vertex loop: {acfg.pole_region.describe()} (N49)")
     return _LMIData(A=A, D=np.broadcast_to(D_c, (L,) + D_c.shape), Am=np.broadcast_to(Am_c, (L,) + Am_c.shape),
@@ -312,11 +312,19 @@ def _solve_lmis(agent: AgentDesign, cfg: DesignConfig, kind: str, data: _LMIData
     if kind == "hinf":
         return lmi.synthesize_hinf(data.A, data.D, data.Am, data.g, data.Qt, agent.R, data.dF, data.deps,
                                    data.rho, solver=cfg.solver, margin=cfg.margin,
-                                   lemma_rows=data.E, w_min=data.w_min, pole_region=data.region,
-                                   w_max=_w_max(agent, cfg, kind, progress), **cp)
+                                   lemma_rows=data.E, w_min=data.w_min[kind], pole_region=data.region,
+                                   w_max=_w_max(agent, cfg, kind, progress), w_blocks=_w_blocks(agent, cfg, data), **cp)
     return lmi.synthesize_h2(data.A, data.g, data.Qt, agent.R, data.dF, data.deps, data.e0, solver=cfg.solver,
-                             margin=cfg.margin, lemma_rows=data.E, w_min=data.w_min, pole_region=data.region,
-                             w_max=_w_max(agent, cfg, kind, progress), **cp)
+                             margin=cfg.margin, lemma_rows=data.E, w_min=data.w_min[kind], pole_region=data.region,
+                             w_max=_w_max(agent, cfg, kind, progress), w_blocks=_w_blocks(agent, cfg, data), **cp)
+
+
+def _w_blocks(agent: AgentDesign, cfg: DesignConfig, data: _LMIData) -> np.ndarray | None:
+    """Block labels of W on the LMI state with `decouple_reference` (N52): 0 on the reference-model
+    states X_r, 1 on the errors; None without it."""
+    if not cfg.agent(agent.kind).decouple_reference:
+        return None
+    return (data.keep >= N_REF).astype(int)
 
 
 def _w_max(agent: AgentDesign, cfg: DesignConfig, kind: str, progress) -> float | None:
@@ -336,7 +344,7 @@ def _artifact_arrays(agent: AgentDesign, cfg: DesignConfig, kind: str, res, t_lm
         "format_version": np.array(ARTIFACT_FORMAT_VERSION), "agent_type": np.array(agent.kind),
         "design_kind": np.array(kind), "model_hash": np.array(agent.model_hash),
         "K": _expand_gains(res.K, data.keep, data.n_full), "Y": res.Y, "W": res.W,
-        "lmi_states": data.keep, "w_min": np.array(data.w_min),
+        "lmi_states": data.keep, "w_min": np.array(data.w_min[kind]),
         "rho": np.array(data.rho if kind == "hinf" else np.inf),
         "vertices_A": data.A, "D": data.D_c, "Am": data.Am_c, "g": data.g, "Qt": data.Qt, "R": agent.R,
         "delta_F": data.dF, "delta_eps": np.array(data.deps), "margin": np.array(cfg.margin),
@@ -350,6 +358,7 @@ def _artifact_arrays(agent: AgentDesign, cfg: DesignConfig, kind: str, res, t_lm
         "region_error_max": np.array(err_region["max"]), "region_error_mean": np.array(err_region["mean"]),
         "solver": np.array(res.solver), "formulation": np.array(res.formulation),
         "w_max": np.array(np.nan if (acfg.w_max or {}).get(kind) is None else acfg.w_max[kind]),
+        "decouple_reference": np.array(acfg.decouple_reference),
         "time_tp_s": np.array(tps.seconds), "time_lmi_s": np.array(t_lmi),
         "config_yaml": np.array(cfg.text), "versions": np.array(json.dumps(_versions())),
         "created": np.array(_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")),
