@@ -374,3 +374,119 @@ def test_parameter_file_errors(tmp_path):
     broken.write_text(text.replace("[2, 10, 9, 0, 0, 0]", "[2, 10, -9, 0, 0, 0]", 1))
     with pytest.raises(ValueError, match=r"inertias\[1\]: not positive definite"):
         load_biped(broken)
+
+
+# ---------------------------------------------------------------------- mechanical stops (N53)
+def _energy(m, x):
+    """Kinetic + gravitational energy of the legs and the stops' spring energy at X_j = x."""
+    q = x[:12]
+    qd = m.joint_velocity(q, x[15:])
+    pin.centerOfMass(m.model, m.data, m.to_pin(q))
+    lo, hi, k = m.stops[0], m.stops[1], m.stops[2]
+    p = np.maximum(lo - q, 0.0) + np.maximum(q - hi, 0.0)
+    return 0.5 * qd @ m.mass_matrix(q) @ qd - m.data.mass[0] * m.params.gravity @ m.data.com[0] + 0.5 * k @ p ** 2
+
+
+def _swing_into_the_knee_stop(m, h=0.0005, T=0.4):
+    """Zero torque, no friction; both knees flexing fast (8 rad/s) towards their upper stop."""
+    q = m.params.standing_posture.copy()
+    q[6:8] = m.params.joint_upper[6:8] - 0.2
+    qd = np.zeros(12)
+    qd[6:8] = 8.0
+    x = np.r_[q, np.zeros(3), m.hybrid_velocity(q, qd)]
+    xs = [x]
+    for _ in range(int(round(T / h))):
+        x = m.rk4_step(x, np.zeros(12), np.zeros(27), h, 1)
+        xs.append(x)
+    return np.array(xs)
+
+
+def _with_stops(frequency, damping_ratio, friction=0.0):
+    import dataclasses
+    p = dataclasses.replace(load_biped(), stop_frequency=frequency, stop_damping_ratio=damping_ratio,
+                            joint_viscous_friction=friction)
+    return Biped(p)
+
+
+def test_stops_act_only_beyond_the_limits_and_only_push_back(nominal):
+    lo, hi = nominal.params.joint_lower, nominal.params.joint_upper
+    for x in random_state(nominal, 50):                       # the operating region: no stop torque
+        assert np.array_equal(nominal.stop_torques(x[:12], RNG.normal(size=12)), np.zeros(12))
+    q = nominal.params.standing_posture.copy()
+    q[6], q[7] = hi[6] + 0.1, lo[7] - 0.1                     # left knee over, right knee under
+    t = nominal.stop_torques(q, np.zeros(12))
+    k = nominal.stops[2]
+    assert np.allclose(t[6:8], [-0.1 * k[6], 0.1 * k[7]]) and not np.any(t[:6]) and not np.any(t[8:])
+    qd = np.zeros(12)
+    qd[6] = -100.0                                            # leaving fast: damping would pull; clipped
+    assert nominal.stop_torques(q, qd)[6] == 0.0
+    # stiffness / damping are the configured frequency and damping ratio on M_ii at the posture
+    Mii = np.diag(nominal.mass_matrix(nominal.params.standing_posture))
+    w, z = nominal.params.stop_frequency, nominal.params.stop_damping_ratio
+    assert np.allclose(nominal.stops[2], Mii * w * w) and np.allclose(nominal.stops[3], 2 * z * w * Mii)
+
+
+def test_compiled_flow_with_active_stops_matches_pinocchio(true_plant):
+    """Beyond the limits the flow is (26) with U + stop torques, the reference flow over pin.aba."""
+    m = true_plant
+    lo, hi = m.params.joint_lower, m.params.joint_upper
+    for x in random_state(m, 10):
+        x = x.copy()
+        x[[2, 6, 7, 9]] = [hi[2] + 0.05, hi[6] + 0.2, lo[7] - 0.1, lo[9] - 0.3]
+        U = RNG.standard_normal(12)
+        qd = m.joint_velocity(x[:12], x[15:])
+        ref = _reference_flow(m, x, U + m.stop_torques(x[:12], qd))
+        assert not np.array_equal(m.stop_torques(x[:12], qd), np.zeros(12))
+        assert _rel_err(m.dynamics(x, U), ref) < 1e-10
+
+
+def test_an_undamped_stop_conserves_energy_a_damped_one_dissipates_it():
+    """Energy balance: without friction and stop damping, legs + gravity + stop springs conserve
+    their energy through the impact (RK4, 0.5 ms); with the committed damping ratio the energy
+    falls while the knee is in the stop, and the knee does not go through it."""
+    m = _with_stops(80.0, 0.0)
+    xs = _swing_into_the_knee_stop(m)
+    E = np.array([_energy(m, x) for x in xs])
+    pen = xs[:, 6] - m.params.joint_upper[6]
+    assert pen.max() > 0.02                                   # it did hit the stop
+    assert np.abs(E - E[0]).max() < 1e-4 * abs(E[0]) + 1e-5, (np.abs(E - E[0]).max(), E[0])
+    d = _with_stops(80.0, 1.0)
+    xs = _swing_into_the_knee_stop(d)
+    E = np.array([_energy(d, x) for x in xs])
+    inside = xs[:-1, 6] > d.params.joint_upper[6]
+    assert inside.any() and np.all(np.diff(E)[inside] < 1e-9)
+    q0, qd0 = xs[0, :12], d.joint_velocity(xs[0, :12], xs[0, 15:])
+    assert E[0] - E[-1] > 0.5 * (0.5 * qd0 @ d.mass_matrix(q0) @ qd0)     # most of the impact energy
+    assert xs[:, 6].max() < d.params.joint_upper[6] + 0.3
+
+
+def test_a_held_swing_torque_meets_the_stops_instead_of_a_singular_leg(true_plant):
+    """What a lost controller's held torque does (N39, N53): a constant 25 N m on one knee and
+    -25 N m on the other, 1 s at the simulator's 5 ms RK4: both knees stop near their limits, J_b
+    stays regular (no straight or folded knee) and the state finite."""
+    m = true_plant
+    x = np.r_[m.params.standing_posture, np.zeros(15)]
+    U = m.inverse_dynamics(np.zeros(12), x[15:], x[:12])
+    U[6], U[7] = U[6] + 25.0, U[7] - 25.0
+    lo, hi = m.params.joint_lower, m.params.joint_upper
+    for _ in range(100):
+        x = m.rk4_step(x, U, np.zeros(27), 0.005, 2)
+        assert lo[7] - 0.25 < x[7] and x[6] < hi[6] + 0.25
+        assert np.linalg.svd(m.task_jacobian(x[:12]), compute_uv=False).min() > 5e-3
+    assert x[6] > hi[6] and x[7] < lo[7]                      # resting against the stops
+
+
+def test_stop_parameters_are_checked(tmp_path):
+    text = (DATA / "biped.yaml").read_text()
+    broken = tmp_path / "b.yaml"
+    broken.write_text(text.replace("  damping_ratio: 1.0", "  damping: 1.0"))
+    with pytest.raises(ValueError, match="joint_stops: missing key 'damping_ratio'"):
+        load_biped(broken)
+    assert "  lower: [-0.8, -0.8, -0.7, -0.7, -1.3, -1.3, 0.3, 0.3," in text
+    broken.write_text(text.replace("  lower: [-0.8, -0.8, -0.7, -0.7, -1.3, -1.3, 0.3, 0.3,",
+                                   "  lower: [-0.8, -0.8, -0.7, -0.7, -1.3, -1.3, 1.3, 0.3,"))
+    with pytest.raises(ValueError, match="joint 7's standing posture 1 is not strictly between lower 1.3"):
+        load_biped(broken)
+    broken.write_text(text.replace("  frequency: 80.0", "  frequency: -80.0"))
+    with pytest.raises(ValueError, match="joint_stops.frequency"):
+        load_biped(broken)

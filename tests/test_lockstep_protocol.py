@@ -297,3 +297,30 @@ def test_a_dead_controller_is_not_waited_for_held_then_safe_input_then_taken_bac
     last = {m.agent_id: int(m.status) for m in ns.bus.sent["/team1/states"][-1].states}
     assert all(last[a] == STATUS_INTEGRATED for a in team1)
     assert sum(h.misses.values()) <= len(team1)      # at most the step it was first waited for again
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fallback", ["safe_input", "hold"])
+def test_a_follower_whose_controller_dies_at_any_gait_phase_is_not_lost_to_the_simulation(tmp_path, fallback):
+    """N39, N53: the controller of team 1's follower 1 dies at every 5th step over two gait cycles
+    (2 x 0.4 s steps), in mid-swing or mid-stance. Its last torque is held for 20 steps, then
+    (safe_input) the standing-posture input brings the biped back to q* within 1.5 s; with
+    `hold` the torque stays held and the joints rest against their stops. Either way the
+    simulated state stays finite and bounded: no agent is frozen as diverged."""
+    sc = _scenario(tmp_path, processes={"agents_per_process": 1},
+                   failure={"hold_steps": 20, "fallback": fallback})
+    victim = "team1/follower1"
+    kills = range(160, 320, 5) if fallback == "safe_input" else range(160, 320, 20)
+    after = 150 if fallback == "safe_input" else 300
+    for K in kills:
+        ns = NodeSet(sc, K + after)
+        ns.run(K)
+        next(h for h in ns.hosts if victim in h.ctrl).node.die()
+        ns.run(after)
+        assert not ns.sim.failed, (K, ns.sim.failed)
+        assert ns.host.lost_steps[victim] == after, K
+        q = np.array(ns.states[victim])[K:, :12]
+        p = ns.sim.models["follower"].params
+        assert np.all(q > p.joint_lower - 0.3) and np.all(q < p.joint_upper + 0.3), K
+        if fallback == "safe_input":
+            assert np.abs(q[-1] - p.standing_posture).max() < 0.1, (K, q[-1] - p.standing_posture)

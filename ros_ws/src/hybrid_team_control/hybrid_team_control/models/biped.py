@@ -101,6 +101,23 @@ class Biped:
         self._zeros = np.zeros(N_Q)
         self.leg_geometry = kern.leg_geometry(self.params.lengths)
         self.leg_dynamics = kern.dynamics_constants(self.model)     # compiled (14), from the Pinocchio model
+        self.stops = self._stop_constants()
+
+    def _stop_constants(self) -> np.ndarray:
+        """[lower; upper; stiffness; damping] (4x12) of the mechanical stops (N53): a spring-damper
+        of the configured natural frequency and damping ratio on each joint's own inertia M_ii at
+        the standing posture, so that the stiffest stop still leaves the simulator's RK4 well
+        inside its stability range (w h = 0.4 at w = 80 rad/s, h = 5 ms)."""
+        p = self.params
+        inertia = np.diag(self.mass_matrix(p.standing_posture))
+        w, z = p.stop_frequency, p.stop_damping_ratio
+        return np.ascontiguousarray(np.vstack((p.joint_lower, p.joint_upper, inertia * w * w,
+                                               2.0 * z * w * inertia)))
+
+    def stop_torques(self, q, qdot) -> np.ndarray:
+        """The stops' joint torques at (q, qdot) (12, zero inside the limits; N53)."""
+        q, qdot = _shaped("q", q), _shaped("qdot", qdot)
+        return np.array([kern.stop_torque(q[i], qdot[i], self.stops, i) for i in range(N_Q)])
 
     # ------------------------------------------------------------------ model construction
     def _build(self) -> pin.Model:
@@ -168,7 +185,8 @@ class Biped:
                 out.append(f'  <joint name={quoteattr(f"{leg}_{name}")} type="revolute">')
                 out.append(f'    <parent link="{parent}"/>\n    <child link="{child}"/>')
                 out.append(f'    <origin xyz="{offset[0]:.6g} {offset[1]:.6g} {offset[2]:.6g}" rpy="0 0 0"/>')
-                out.append(f'    <axis xyz="{ax}"/>\n    <limit lower="-3.14" upper="3.14" effort="200" velocity="20"/>')
+                lo, hi = p.joint_lower[link - 1], p.joint_upper[link - 1]
+                out.append(f'    <axis xyz="{ax}"/>\n    <limit lower="{lo:.6g}" upper="{hi:.6g}" effort="200" velocity="20"/>')
                 out.append('  </joint>')
                 out.append(f'  <link name="{child}">')
                 out.append((inertial(p.masses[link], p.coms[link - 1] - origin, p.inertias[link])
@@ -342,9 +360,10 @@ class Biped:
 
     def _flow(self, x: np.ndarray, U) -> np.ndarray:
         """f_j + g_j U at checked x, U (None = zero torque): one compiled call (kinematics (16)-(18),
-        qddot = M^{-1}(U - friction qdot - H) by the per-leg CRBA/RNEA, ankle accelerations)."""
+        qddot = M^{-1}(U - friction qdot + stop torques (N53) - H) by the per-leg CRBA/RNEA, ankle
+        accelerations)."""
         out = np.empty(N_STATE)
-        kern.agent_flow(x, self._zeros if U is None else U, self.friction, self.leg_geometry,
+        kern.agent_flow(x, self._zeros if U is None else U, self.friction, self.stops, self.leg_geometry,
                         self.params.stance_switch_width, self.leg_dynamics, out)
         return out
 
@@ -375,7 +394,7 @@ class Biped:
         marks the agent failed)."""
         X, U, w = _shaped("X_j", X, N_STATE), _shaped("U", U, N_U), _shaped("w", w, N_STATE)
         out = np.empty(N_STATE)
-        if kern.rk4_step(X, U, w, float(h), int(substeps), self.friction, self.leg_geometry,
+        if kern.rk4_step(X, U, w, float(h), int(substeps), self.friction, self.stops, self.leg_geometry,
                          self.params.stance_switch_width, self.leg_dynamics, out):
             return out
         for name, value in (("X_j", X), ("U", U), ("w", w)):

@@ -508,20 +508,36 @@ def _flow_work():
 
 
 @njit(cache=True)
-def agent_flow(x, U, friction, geom, eps, dyn, out):
-    """dX_j/dt = f_j + g_j U of (26) at X_j = x (27) with torque U (12): [qdot = J_E V_h (17);
-    G V_leg (16); J_b qddot_t + dJ_b qdot_t; qddot_red], qddot = M^{-1}(U - friction qdot - H)."""
-    _agent_flow(x, U, friction, geom, eps, dyn, out, _flow_work())
+def stop_torque(q, qd, stops, i):
+    """Torque of joint i's mechanical stop (NOTES N53): zero inside [lower, upper] = stops[0:2, i];
+    beyond a limit a spring-damper k p + d dp/dt (k = stops[2, i], d = stops[3, i], p the
+    penetration) that only pushes back into the range (never pulls: clipped at zero)."""
+    lo, hi = stops[0, i], stops[1, i]
+    if q < lo:
+        t = stops[2, i] * (lo - q) - stops[3, i] * qd
+        return t if t > 0.0 else 0.0
+    if q > hi:
+        t = stops[2, i] * (q - hi) + stops[3, i] * qd
+        return -t if t > 0.0 else 0.0
+    return 0.0
 
 
 @njit(cache=True)
-def _agent_flow(x, U, friction, geom, eps, dyn, out, work):
+def agent_flow(x, U, friction, stops, geom, eps, dyn, out):
+    """dX_j/dt = f_j + g_j U of (26) at X_j = x (27) with torque U (12): [qdot = J_E V_h (17);
+    G V_leg (16); J_b qddot_t + dJ_b qdot_t; qddot_red], qddot = M^{-1}(U - friction qdot
+    + stop torques - H)."""
+    _agent_flow(x, U, friction, stops, geom, eps, dyn, out, _flow_work())
+
+
+@njit(cache=True)
+def _agent_flow(x, U, friction, stops, geom, eps, dyn, out, work):
     """agent_flow with the scratch of _flow_work."""
     O, A, ank, tau, qdd, kin_work, dyn_work = work
     qdot = out[0:12]
     _flow_kinematics(x[0:12], x[15:27], geom, eps, x[14], qdot, out[12:15], O, A, ank, kin_work)
     for i in range(12):
-        tau[i] = U[i] - friction * qdot[i]
+        tau[i] = U[i] - friction * qdot[i] + stop_torque(x[i], qdot[i], stops, i)
     _forward_dynamics(x[0:12], qdot, tau, dyn, qdd, dyn_work)
     ankle_acceleration(O, A, ank, qdot, qdd, out[15:23])
     for i in range(8, 12):
@@ -537,20 +553,20 @@ def _all_finite(x):
 
 
 @njit(cache=True)
-def _rk4_stage(x, k_prev, c, xs, U, w, friction, geom, eps, dyn, k, work):
+def _rk4_stage(x, k_prev, c, xs, U, w, friction, stops, geom, eps, dyn, k, work):
     """k = flow(x + c k_prev) + w (c = 0: at x itself); False if the stage state is non-finite."""
     for i in range(27):
         xs[i] = x[i] + c * k_prev[i] if c != 0.0 else x[i]
     if not _all_finite(xs):
         return False
-    _agent_flow(xs, U, friction, geom, eps, dyn, k, work)
+    _agent_flow(xs, U, friction, stops, geom, eps, dyn, k, work)
     for i in range(27):
         k[i] += w[i]
     return True
 
 
 @njit(cache=True)
-def rk4_step(X, U, w, h, n, friction, geom, eps, dyn, out):
+def rk4_step(X, U, w, h, n, friction, stops, geom, eps, dyn, out):
     """n classical RK4 steps of size h of dX_j/dt = f_j + g_j U + w (26), torque U and exogenous
     term w held (zero-order hold, hybrid_team_sim.plant), from X into out.  Returns False (out
     undefined) as soon as a stage state or the result is non-finite; J_b singular or M not
@@ -562,10 +578,10 @@ def rk4_step(X, U, w, h, n, friction, geom, eps, dyn, out):
     hh = 0.5 * h
     h6 = h / 6.0
     for _ in range(n):
-        if not (_rk4_stage(x, x, 0.0, xs, U, w, friction, geom, eps, dyn, k1, work)
-                and _rk4_stage(x, k1, hh, xs, U, w, friction, geom, eps, dyn, k2, work)
-                and _rk4_stage(x, k2, hh, xs, U, w, friction, geom, eps, dyn, k3, work)
-                and _rk4_stage(x, k3, h, xs, U, w, friction, geom, eps, dyn, k4, work)):
+        if not (_rk4_stage(x, x, 0.0, xs, U, w, friction, stops, geom, eps, dyn, k1, work)
+                and _rk4_stage(x, k1, hh, xs, U, w, friction, stops, geom, eps, dyn, k2, work)
+                and _rk4_stage(x, k2, hh, xs, U, w, friction, stops, geom, eps, dyn, k3, work)
+                and _rk4_stage(x, k3, h, xs, U, w, friction, stops, geom, eps, dyn, k4, work)):
             return False
         for i in range(27):
             x[i] = x[i] + h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
@@ -593,5 +609,6 @@ def warm_up() -> None:
            inertia, np.array([0.0, 0.0, -9.81]))
     joint_space_dynamics(q, np.zeros(12), dyn, np.empty((12, 12)), np.empty(12))
     X = np.concatenate((q, np.zeros(15)))
-    agent_flow(X, np.zeros(12), 0.0, geom, 0.005, dyn, np.empty(27))
-    rk4_step(X, np.zeros(12), np.zeros(27), 0.005, 1, 0.0, geom, 0.005, dyn, np.empty(27))
+    stops = np.vstack((np.full(12, -1.0), np.full(12, 1.0), np.ones(12), np.ones(12)))
+    agent_flow(X, np.zeros(12), 0.0, stops, geom, 0.005, dyn, np.empty(27))
+    rk4_step(X, np.zeros(12), np.zeros(27), 0.005, 1, 0.0, stops, geom, 0.005, dyn, np.empty(27))

@@ -120,7 +120,8 @@ def load_tractor_trailer(path: str | Path | None = None, true_plant: bool = Fals
 
 # --------------------------------------------------------------------------- biped
 _BP_KEYS = ["link_lengths", "masses", "inertias", "coms", "gravity", "joint_viscous_friction",
-            "standing_posture", "stance_switch_width", "true_plant"]
+            "standing_posture", "stance_switch_width", "joint_stops", "true_plant"]
+_BP_STOP_KEYS = ["lower", "upper", "frequency", "damping_ratio"]
 _BP_LENGTHS = ["L1", "L2", "L3", "L4", "L5", "L6"]
 _BP_TRUE_KEYS = ["relative_mismatch", "seed", "joint_viscous_friction"]
 
@@ -141,6 +142,10 @@ class BipedParams:
     joint_viscous_friction: float
     standing_posture: np.ndarray  # (12,) paper joint order
     stance_switch_width: float
+    joint_lower: np.ndarray       # (12,) mechanical stops [rad] (N53)
+    joint_upper: np.ndarray       # (12,)
+    stop_frequency: float         # rad/s, on each joint's own inertia at the standing posture
+    stop_damping_ratio: float
 
     @classmethod
     def from_mapping(cls, m: Mapping[str, Any], where: str = "biped") -> "BipedParams":
@@ -168,13 +173,27 @@ class BipedParams:
         coms = np.asarray(m["coms"], dtype=float)
         if coms.shape != (12, 3) or not np.all(np.isfinite(coms)):
             raise ValueError(f"{where}.coms: expected 12 finite [x, y, z] rows, got shape {coms.shape}")
+        standing = as_vector(f"{where}.standing_posture", m["standing_posture"], 12)
+        stops = m["joint_stops"]
+        require_keys(stops, _BP_STOP_KEYS, f"{where}.joint_stops")
+        lower = as_vector(f"{where}.joint_stops.lower", stops["lower"], 12)
+        upper = as_vector(f"{where}.joint_stops.upper", stops["upper"], 12)
+        inside = (lower < standing) & (standing < upper)
+        if not np.all(inside):
+            i = int(np.flatnonzero(~inside)[0])
+            raise ValueError(f"{where}.joint_stops: joint {i + 1}'s standing posture {standing[i]:g} is not "
+                             f"strictly between lower {lower[i]:g} and upper {upper[i]:g}")
         return cls(
             lengths=lengths, masses=masses, inertias=inertias, coms=coms,
             gravity=as_vector(f"{where}.gravity", m["gravity"], 3),
             joint_viscous_friction=positive_scalar(f"{where}.joint_viscous_friction",
                                                    m["joint_viscous_friction"], allow_zero=True),
-            standing_posture=as_vector(f"{where}.standing_posture", m["standing_posture"], 12),
+            standing_posture=standing,
             stance_switch_width=positive_scalar(f"{where}.stance_switch_width", m["stance_switch_width"]),
+            joint_lower=lower, joint_upper=upper,
+            stop_frequency=positive_scalar(f"{where}.joint_stops.frequency", stops["frequency"], allow_zero=True),
+            stop_damping_ratio=positive_scalar(f"{where}.joint_stops.damping_ratio", stops["damping_ratio"],
+                                               allow_zero=True),
         )
 
     def perturbed(self, relative_mismatch: float, seed: int,

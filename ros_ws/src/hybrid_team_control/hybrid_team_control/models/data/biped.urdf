@@ -15,7 +15,7 @@
     <child link="left_link1"/>
     <origin xyz="0 0.035 -0.0907" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3.14" upper="3.14" effort="200" velocity="20"/>
+    <limit lower="-0.8" upper="0.8" effort="200" velocity="20"/>
   </joint>
   <link name="left_link1">
     <inertial>
@@ -33,7 +33,7 @@
     <child link="left_link3"/>
     <origin xyz="0 0 -0.0285" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.14" upper="3.14" effort="200" velocity="20"/>
+    <limit lower="-0.7" upper="0.7" effort="200" velocity="20"/>
   </joint>
   <link name="left_link3">
     <inertial>
@@ -47,7 +47,7 @@
     <child link="left_link5"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-3.14" upper="3.14" effort="200" velocity="20"/>
+    <limit lower="-1.3" upper="0.3" effort="200" velocity="20"/>
   </joint>
   <link name="left_link5">
     <inertial>
@@ -65,7 +65,7 @@
     <child link="left_link7"/>
     <origin xyz="0 0 -0.11" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-3.14" upper="3.14" effort="200" velocity="20"/>
+    <limit lower="0.3" upper="1.9" effort="200" velocity="20"/>
   </joint>
   <link name="left_link7">
     <inertial>
@@ -83,7 +83,7 @@
     <child link="left_link9"/>
     <origin xyz="0 0 -0.11" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-3.14" upper="3.14" effort="200" velocity="20"/>
+    <limit lower="-1.6" upper="0.5" effort="200" velocity="20"/>
   </joint>
   <link name="left_link9">
     <inertial>
@@ -97,7 +97,7 @@
     <child link="left_link11"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.14" upper="3.14" effort="200" velocity="20"/>
+    <limit lower="-0.7" upper="0.7" effort="200" velocity="20"/>
   </joint>
   <link name="left_link11">
     <inertial>
@@ -121,7 +121,7 @@
     <child link="right_link2"/>
     <origin xyz="0 -0.035 -0.0907" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3.14" upper="3.14" effort="200" velocity="20"/>
+    <limit lower="-0.8" upper="0.8" effort="200" velocity="20"/>
   </joint>
   <link name="right_link2">
     <inertial>
@@ -139,7 +139,7 @@
     <child link="right_link4"/>
     <origin xyz="0 0 -0.0285" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.14" upper="3.14" effort="200" velocity="20"/>
+    <limit lower="-0.7" upper="0.7" effort="200" velocity="20"/>
   </joint>
   <link name="right_link4">
     <inertial>
@@ -153,7 +153,7 @@
     <child link="right_link6"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-3.14" upper="3.14" effort="200" velocity="20"/>
+    <limit lower="-1.3" upper="0.3" effort="200" velocity="20"/>
   </joint>
   <link name="right_link6">
     <inertial>
@@ -171,7 +171,7 @@
     <child link="right_link8"/>
     <origin xyz="0 0 -0.11" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-3.14" upper="3.14" effort="200" velocity="20"/>
+    <limit lower="0.3" upper="1.9" effort="200" velocity="20"/>
   </joint>
   <link name="right_link8">
     <inertial>
@@ -189,7 +189,7 @@
     <child link="right_link10"/>
     <origin xyz="0 0 -0.11" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-3.14" upper="3.14" effort="200" velocity="20"/>
+    <limit lower="-1.6" upper="0.5" effort="200" velocity="20"/>
   </joint>
   <link name="right_link10">
     <inertial>
@@ -203,7 +203,7 @@
     <child link="right_link12"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="1 0 0"/>
-    <limit lower="-3.14" upper="3.14" effort="200" velocity="20"/>
+    <limit lower="-0.7" upper="0.7" effort="200" velocity="20"/>
   </joint>
   <link name="right_link12">
     <inertial>

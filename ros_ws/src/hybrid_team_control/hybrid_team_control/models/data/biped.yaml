@@ -45,6 +45,18 @@ joint_viscous_friction: 0.0      # [N m s/rad] nominal model: none
 standing_posture: [0, 0, 0, 0, -0.5, -0.5, 1.0, 1.0, -0.5, -0.5, 0, 0]
 # Stance weighting of G (16): width of the smooth switch on the ankle height difference [m].
 stance_switch_width: 0.005
+# Mechanical joint stops (NOTES N53), paper joint order, well outside the walking range (the 170 s
+# paper run spans hip roll +-0.34, hip pitch [-0.91, -0.11], knee [0.74, 1.34]) and inside the set
+# where the task Jacobian J_b of (15) is regular: the knee off 0 and pi, the hip roll off +-pi/2,
+# and the thigh-shank direction hip pitch + knee/2 off +-pi/2 (a horizontal leg puts the ankle on
+# the hip-roll axis); here it stays within [-1.15, 1.25]. Beyond a limit the joint meets a
+# spring-damper of natural frequency `frequency` [rad/s] and damping ratio `damping_ratio` on the
+# joint's own inertia M_ii at the standing posture.
+joint_stops:
+  lower: [-0.8, -0.8, -0.7, -0.7, -1.3, -1.3, 0.3, 0.3, -1.6, -1.6, -0.7, -0.7]
+  upper: [0.8, 0.8, 0.7, 0.7, 0.3, 0.3, 1.9, 1.9, 0.5, 0.5, 0.7, 0.7]
+  frequency: 80.0
+  damping_ratio: 1.0
 true_plant:
   relative_mismatch: 0.10
   seed: 2
