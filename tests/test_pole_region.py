@@ -155,7 +155,7 @@ def test_committed_design_on_the_discretised_loop_at_1000_random_region_points(c
     a = load_artifact(GAINS / f"{name}.npz")
     reg = PoleRegion.from_array(a["pole_region"])
     agent = committed[name.split("_")[0]]
-    tp = TPModel.from_arrays({k[3:]: v for k, v in a.items() if k.startswith("tp_")})
+    tp = TPModel.from_artifact(a)
     chk = sampled_region_check(agent, tp, a["K"], a["W"], a["lmi_states"], reg.sample_time,
                                np.random.default_rng(11), n_points=1000)
     z = math.exp(-reg.min_decay * reg.sample_time)

@@ -30,7 +30,7 @@ def formation_cfg():
         "obstacles": [],
         "teams": [
             {"followers": [{"offset": [-0.5, 0.5]}, {"offset": [[0, [-0.5, -0.5]], [20, [-1.0, 0.0]]]}]},
-            {"leader_offset": [[0, [0, 1.5]], [10, [-1.0, 2.0]]],
+            {"leader_offset": [[0, [0, 1.5]], [10, [-0.2, 2.0]]],
              "followers": [{"offset": {"keyframes": [[0, [-0.6, 0.3]], [15, [-0.3, 0.6]]], "frame": "leader"}}]},
             {"leader_offset": [0.0, -1.5], "followers": []},
         ],
@@ -236,8 +236,15 @@ def test_formation_sums(plan):
     t = np.concatenate([RNG.uniform(0, plan.leader.t_end, 30), [0.0, 12.0, plan.leader.t_end + 5]])
     base, tp = plan.leader_input(1, t), plan.trailer_planar(t)
     assert np.array_equal(base, plan.leader.leader_input(t))
-    d02 = OffsetSchedule([(0, [0, 1.5]), (10, [-1.0, 2.0])], transition_time=4.0)
-    assert np.allclose(plan.leader_input(2, t) - base, leader_layout_offset(d02.evaluate(t)[0]), atol=1e-12)
+    d02 = OffsetSchedule([(0, [0, 1.5]), (10, [-0.2, 2.0])], transition_time=4.0, profile="c4")
+    t = np.concatenate([t, RNG.uniform(10.0, 14.0, 10)])               # inside d_{0,2}'s change too
+    base, tp = plan.leader_input(1, t), plan.trailer_planar(t)
+    still = ~d02.changing(t)
+    assert still.sum() >= 30 and (~still).sum() >= 10
+    # (29) exactly where d_{0,2} is still; the positions are P1 + d_{0,2} everywhere (N54)
+    assert np.allclose(plan.leader_input(2, t)[still] - base[still], leader_layout_offset(d02.evaluate(t)[0])[still],
+                       rtol=0, atol=1e-12)
+    assert np.allclose(plan.leader_input(2, t)[:, :2] - base[:, :2], d02.evaluate(t)[0], atol=1e-12)
     assert np.allclose(plan.leader_input(3, t) - base, leader_layout_offset(np.tile([0, -1.5], (t.size, 1))))
     d21 = OffsetSchedule([(0, [-0.5, -0.5]), (20, [-1.0, 0.0])], transition_time=4.0)
     assert np.allclose(plan.follower_input(1, 2, t) - tp, follower_layout_offset(*d21.evaluate(t)), atol=1e-12)
@@ -245,7 +252,14 @@ def test_formation_sums(plan):
     d12 = OffsetSchedule([(0, [-0.6, 0.3]), (15, [-0.3, 0.6])], transition_time=4.0, frame="leader")
     want = tp + follower_layout_offset(*d02.evaluate(t)) + follower_layout_offset(
         *d12.world(t, tp[:, 2], tp[:, 5], tp[:, 8]))
-    assert np.allclose(plan.follower_input(2, 1, t), want, atol=1e-12)
+    assert np.allclose(plan.follower_input(2, 1, t)[still], want[still], atol=1e-12)
+    # everywhere, also while d_{0,2} moves: the leader-frame d_{1,2} is in leader 2's reference frame
+    r2, f21 = plan.leader_input(2, t), plan.follower_input(2, 1, t)
+    d = d12.evaluate(t)[0]
+    c, s_ = np.cos(r2[:, 2]), np.sin(r2[:, 2])
+    assert np.allclose(f21[:, :2] - r2[:, :2], np.column_stack([c * d[:, 0] - s_ * d[:, 1], s_ * d[:, 0] + c * d[:, 1]]),
+                       atol=1e-12)
+    assert np.allclose(f21[:, 2], r2[:, 2], atol=1e-12)          # and walks with leader 2's trailer heading
     # the follower's reference is itself consistent (position' = velocity, velocity' = acceleration)
     ts = RNG.uniform(1.0, plan.leader.t_end - 1.0, 40)
     r, fd = plan.follower_input(2, 1, ts), cdiff(lambda x: plan.follower_input(2, 1, x), ts)
@@ -362,3 +376,67 @@ def test_bad_sine_and_tight_paths():
         LeaderTrajectory.from_config({**SINE, "length": 0.2}, D)
     with pytest.raises(ValueError, match="articulation"):                   # curvature radius << d
         LeaderTrajectory.from_config({**SINE, "amplitude": 1.0, "wavelength": 0.5}, D)
+
+
+# ---------------------------------------------------------------------- consistent leader reference (N54)
+def _tractor_trailer_residuals(r, t):
+    """How far a leader-layout reference (27) is from a tractor-trailer motion (J_t, (7)):
+    dP1 = v0 cos(delta) e1, dphi1 = v0 sin(delta)/d, and each rate the derivative of its column."""
+    dt = t[1] - t[0]
+    fd = (r[4:] - r[:-4]) / (4 * dt)                 # central differences, step 2 dt
+    rr = r[2:-2]
+    dl = rr[:, 3] - rr[:, 2]
+    e1 = np.column_stack([np.cos(rr[:, 2]), np.sin(rr[:, 2])])
+    return {"dP1": np.abs(fd[:, 0:2] - (rr[:, 4] * np.cos(dl))[:, None] * e1).max(),
+            "dphi1": np.abs(rr[:, 6] - rr[:, 4] * np.sin(dl) / D).max(),
+            "rates": max(np.abs(fd[:, a] - rr[:, b]).max() / max(1.0, np.abs(rr[:, b]).max())
+                         for a, b in ((2, 6), (3, 5), (4, 7), (5, 8)))}     # relative to the largest rate
+
+
+def test_the_leader_reference_is_a_tractor_trailer_motion_while_its_offset_changes(plan):
+    t = np.arange(9.0, 15.0, 1e-3)                   # d_{0,2} moves over [10, 14]
+    r, base = plan.leader_input(2, t), plan.leader_input(1, t)
+    res = _tractor_trailer_residuals(r, t)
+    assert res["dP1"] < 1e-6 and res["dphi1"] < 1e-12 and res["rates"] < 1e-2, res
+    # ... which the position-only (29) is not: same positions, team 1's headings and speed
+    old = base + leader_layout_offset(r[:, :2] - base[:, :2])
+    assert _tractor_trailer_residuals(old, t)["dP1"] > 0.05
+    assert np.abs(r[:, 2] - base[:, 2]).max() > 0.1 and np.abs(r[:, 4] - base[:, 4]).max() > 0.01
+    # continuous into and out of the change (C4 profile: nothing jumps at 10 s or 14 s)
+    for edge in (10.0, 14.0):
+        a, b = plan.leader_input(2, edge - 1e-9), plan.leader_input(2, edge + 1e-9)
+        assert np.abs(a - b).max() < 1e-6, (edge, a - b)
+
+
+def test_a_leader_frame_leader_offset_gets_a_consistent_reference_while_team_1_turns():
+    cfg = formation_cfg()
+    cfg["teams"][2]["leader_offset"] = {"keyframes": [0.0, -0.8], "frame": "leader"}
+    p = FormationPlan.from_config(cfg, D)
+    t = np.arange(6.0, 30.0, 1e-3)
+    r = p.leader_input(3, t)
+    res = _tractor_trailer_residuals(r, t)
+    assert res["dP1"] < 1e-6 and res["dphi1"] < 1e-12 and res["rates"] < 1e-4, res
+    assert np.abs(r[:, 4] - p.leader_input(1, t)[:, 4]).max() > 1e-3   # the inner/outer team is slower/faster
+
+
+def test_the_c4_transition_profile():
+    from hybrid_team_control.control.plan_utils import plateau_step
+    x = np.linspace(0.001, 0.999, 4001)
+    S = plateau_step(x)
+    h = 1e-6
+    Sp, Sm = plateau_step(x + h), plateau_step(x - h)
+    for k in range(4):
+        assert np.abs((Sp[k] - Sm[k]) / (2 * h) - S[k + 1]).max() < 1e-5 * max(1.0, np.abs(S[k + 1]).max()), k
+    ends = plateau_step(np.array([-1.0, 0.0, 1.0, 2.0]))
+    assert np.array_equal(ends[0], [0.0, 0.0, 1.0, 1.0]) and all(not np.any(e) for e in ends[1:])
+    assert S[1].max() == pytest.approx(1.0 / 0.7) and S[0][2000] == pytest.approx(0.5)
+
+
+def test_a_leader_offset_change_that_would_reverse_the_reference_is_refused():
+    cfg = formation_cfg()
+    cfg["teams"][1]["leader_offset"] = [[0, [0, 1.5]], [10, [-1.0, 1.5]]]     # 1 m back in 4 s at 0.15 m/s
+    with pytest.raises(ValueError, match=r"formation\.teams\[1\]\.leader_offset: .*team 2's reference point .* "
+                                         r"\(reversing or stopping"):
+        FormationPlan.from_config(cfg, D)
+    cfg["offset_transition_time"] = 20.0                                          # slowly: accepted
+    FormationPlan.from_config(cfg, D)

@@ -9,10 +9,10 @@ import numpy as np
 
 from ..models.validation import positive_scalar
 from .detours import Detour, Obstacle, plan_detour
-from .layouts import follower_layout_offset, leader_layout_offset
+from .layouts import follower_layout_offset, leader_layout_offset, trailer_planar_from_leader
 from .leader_trajectory import LeaderTrajectory, _parse_leader_path
 from .offsets import OffsetSchedule
-from .plan_utils import _check_keys, _list, _out, _scalar_or_rows
+from .plan_utils import _check_keys, _list, _out, _scalar_or_rows, smoothstep
 
 _FORMATION_REQ = ["leader_path", "teams"]
 _FORMATION_OPT = ["obstacles", "detour_margin", "offset_transition_time", "detour_ramp_time", "duration"]
@@ -27,7 +27,8 @@ class FormationPlan:
 
     def __init__(self, leader: LeaderTrajectory, leader_offsets: Sequence[OffsetSchedule],
                  follower_offsets: Sequence[Sequence[OffsetSchedule]], obstacles=(),
-                 detour_margin: float = 0.0, detour_ramp_time: float = 5.0, detour_grid_step: float = 0.05):
+                 detour_margin: float = 0.0, detour_ramp_time: float = 5.0, detour_grid_step: float = 0.05,
+                 where: str = ""):
         if len(leader_offsets) != len(follower_offsets) or not leader_offsets:
             raise ValueError("teams: need one leader offset and one follower list per team (>= 1 team)")
         if not leader_offsets[0].is_zero:
@@ -38,6 +39,7 @@ class FormationPlan:
         self.obstacles = [Obstacle.from_config(o, f"obstacles[{k}]") for k, o in enumerate(obstacles)]
         self.detour_margin = positive_scalar("detour_margin", detour_margin, allow_zero=True)
         self._cache_t, self._cache = None, None
+        self._check_leader_references(f"{where}." if where else "")
         self.detours = [[Detour() for _ in team] for team in self.follower_offsets]
         if self.obstacles:
             step = positive_scalar("detour_grid_step", detour_grid_step)
@@ -50,6 +52,46 @@ class FormationPlan:
                     self.detours[i - 1][j - 1] = plan_detour(
                         lambda t, i=i, j=j: self._nominal_follower(i, j, t), self.obstacles,
                         self.detour_margin, grid, ramp_time=detour_ramp_time, vectorized=True)
+
+    MIN_LEADER_SPEED = 0.02      # m/s: slowest shifted trailer point a consistent reference is built for
+
+    def _check_leader_references(self, prefix: str = "", step: float = 0.05) -> None:
+        """Refuse a leader offset whose consistent reference (N54) does not exist: wherever
+        d_{0,i} moves, the shifted trailer point P1 + d_{0,i} must keep moving forwards (along
+        team 1's phi_1, at >= MIN_LEADER_SPEED) and its hitch angle must stay below pi/2."""
+        for i, sched in enumerate(self.leader_offsets[1:], start=2):
+            if sched.is_zero or (sched.frame == "world" and not sched._jumps.size):
+                continue
+            t_hi = max(self.leader.t_end, float(sched.times[-1]) + sched.transition_time)
+            tt = np.linspace(0.0, t_hi, int(math.ceil(t_hi / step)) + 1)
+            e = self.leader._eval(tt)
+            tp = np.column_stack([e["P1"], e["phi1"], e["dP1"], e["dphi1"], e["ddP1"], e["ddphi1"]])
+            o, do, ddo = self._world(sched, tt, tp)
+            moving = (np.abs(do).sum(axis=1) + np.abs(ddo).sum(axis=1)) > 0.0
+            p1 = e["dP1"] + do
+            e1 = np.column_stack([np.cos(e["phi1"]), np.sin(e["phi1"])])
+            ahead = np.einsum("ij,ij->i", p1, e1)
+            # the offset itself moves (not only a leader-frame offset near rest) but P1 + d does not advance
+            stuck = moving & (ahead < self.MIN_LEADER_SPEED) & (np.hypot(do[:, 0], do[:, 1]) >= 0.5 * self.MIN_LEADER_SPEED)
+            where = f"{prefix}teams[{i - 1}].leader_offset"
+            if np.any(stuck):
+                k = int(np.flatnonzero(stuck)[np.argmin(ahead[stuck])])
+                raise ValueError(
+                    f"{where}: while it changes, team {i}'s reference point P1 + d would move at "
+                    f"{ahead[k]:.3g} m/s along the path at t = {tt[k]:.3g} s (reversing or "
+                    f"stopping; at least {self.MIN_LEADER_SPEED} m/s needed for a tractor-trailer "
+                    f"reference, N54): change it more slowly (offset_transition_time) or while the "
+                    f"formation moves")
+            used = moving & (np.hypot(p1[:, 0], p1[:, 1]) > self.MIN_LEADER_SPEED)
+            if not np.any(used):
+                continue
+            r = self._consistent(i, tt[used])
+            dl = np.abs(r[:, 3] - r[:, 2])
+            k = int(np.argmax(dl))
+            if not np.all(np.isfinite(r)) or dl[k] >= 0.5 * math.pi:
+                raise ValueError(f"{where}: team {i}'s consistent reference reaches a hitch angle of "
+                                 f"{dl[k]:.3g} rad at t = {tt[used][k]:.3g} s (>= pi/2): the offset "
+                                 f"turns the leader too sharply; change it more slowly (N54)")
 
     @classmethod
     def from_config(cls, cfg: Mapping, hitch_length, where: str = "formation",
@@ -76,7 +118,8 @@ class FormationPlan:
                 _check_keys(team, ["followers"], ["leader_offset"], tw)
             else:
                 _check_keys(team, ["leader_offset", "followers"], [], tw)
-            lo = OffsetSchedule.from_config(team.get("leader_offset", [0.0, 0.0]), T, f"{tw}.leader_offset")
+            lo = OffsetSchedule.from_config(team.get("leader_offset", [0.0, 0.0]), T, f"{tw}.leader_offset",
+                                            profile="c4")
             if i == 0 and not lo.is_zero:
                 raise ValueError(f"{tw}.leader_offset: team 1's leader offset must be zero (29)")
             lead.append(lo)
@@ -89,7 +132,7 @@ class FormationPlan:
         obstacles = [Obstacle.from_config(o, f"{where}.obstacles[{k}]")
                      for k, o in enumerate(_list(f"{where}.obstacles", cfg.get("obstacles", [])))]
         leader = LeaderTrajectory.from_config(cfg["leader_path"], hitch_length, duration, lwhere, grid_step)
-        return cls(leader, lead, foll, obstacles, margin, ramp, detour_grid_step)
+        return cls(leader, lead, foll, obstacles, margin, ramp, detour_grid_step, where=where)
 
     # ---- indices
     @property
@@ -137,31 +180,107 @@ class FormationPlan:
     def _world(sched: OffsetSchedule, tt, tp):
         return sched.world(tt, tp[:, 2], tp[:, 5], tp[:, 8])
 
-    def _leader_offset(self, i, tt, tp) -> np.ndarray:
-        return leader_layout_offset(self._world(self.leader_offsets[i - 1], tt, tp)[0])
+    # ---- the consistent leader reference (N54)
+    _FD_STEP = 1e-3          # s: the third and fourth derivatives of P1 + d by differences of the second
 
-    def _follower_offset(self, i, j, tt, tp, detour=True) -> np.ndarray:
-        off = follower_layout_offset(*self._world(self.leader_offsets[i - 1], tt, tp))
-        off += follower_layout_offset(*self._world(self.follower_offsets[i - 1][j - 1], tt, tp))
+    def _leader_offset(self, i, tt, tp, r0=None) -> np.ndarray:
+        """Leader i's broadcast offset r_{0,i}(t) - r_{0,1}(t) in the leader layout.
+
+        (29) as the paper writes it shifts the positions only. Wherever d_{0,i} moves in the world
+        frame (a formation change, or a leader-frame offset while team 1 turns) that reference is
+        not a motion of a tractor-trailer, and a nonholonomic leader cannot follow it (N51 (c)).
+        There the reference is instead the tractor-trailer motion whose trailer point P1 + d_{0,i}
+        is the flat output: phi_1 its direction of travel, dphi_1 = (p' x p'')/|p'|^2, the hitch
+        angle delta = atan(d dphi_1 / |p'|), phi_0 = phi_1 + delta, v_0 = sqrt(|p'|^2 + d^2 dphi_1^2)
+        (J_t, (7)), with their derivatives (N54). Elsewhere it is (29) exactly."""
+        o, do, ddo = self._world(self.leader_offsets[i - 1], tt, tp)
+        off = leader_layout_offset(o)
+        speed = np.hypot(tp[:, 3] + do[:, 0], tp[:, 4] + do[:, 1])
+        used = ((np.abs(do).sum(axis=1) + np.abs(ddo).sum(axis=1)) > 0.0) & (speed > self.MIN_LEADER_SPEED)
+        if not np.any(used):
+            return off
+        if r0 is None:
+            r0 = self._base(tt)[2]
+        cons = self._consistent(i, tt[used]) - r0[used]
+        cons[:, 2:4] = (cons[:, 2:4] + math.pi) % (2.0 * math.pi) - math.pi
+        # near rest (a leader-frame offset while the formation starts or stops) no tractor-trailer
+        # moves sideways: blend into (29) between 2x and 1x MIN_LEADER_SPEED
+        beta = smoothstep(speed[used] / self.MIN_LEADER_SPEED - 1.0)[0]
+        off[used] += beta[:, None] * (cons - off[used])
+        return off
+
+    def _team1_derivatives(self, t) -> tuple:
+        """Team 1's trailer point P1 and heading phi1 with their derivatives 0..4 (rows): 0..2
+        analytic, 3 and 4 by central differences of the analytic second derivatives (step _FD_STEP;
+        r_{0,1} is smooth there, N54)."""
+        h = self._FD_STEP
+        e, em, ep = self.leader._eval(t), self.leader._eval(t - h), self.leader._eval(t + h)
+        P = [e["P1"], e["dP1"], e["ddP1"], (ep["ddP1"] - em["ddP1"]) / (2 * h),
+             (ep["ddP1"] - 2 * e["ddP1"] + em["ddP1"]) / (h * h)]
+        F = [e["phi1"], e["dphi1"], e["ddphi1"], (ep["ddphi1"] - em["ddphi1"]) / (2 * h),
+             (ep["ddphi1"] - 2 * e["ddphi1"] + em["ddphi1"]) / (h * h)]
+        return P, F
+
+    def _consistent(self, i, t) -> np.ndarray:
+        """r_{0,i}(t) (leader layout) of the tractor-trailer whose trailer point is P1 + d_{0,i}:
+        the derivatives of p = P1 + d_{0,i} up to the fourth (the offset's analytic, C4 profile)
+        through jets (f, f', f'') of dphi_1, the hitch angle and v_0."""
+        P, F = self._team1_derivatives(t)
+        o = self.leader_offsets[i - 1].world_derivatives(t, F)
+        p0, p1, p2, p3, p4 = (P[k] + o[k] for k in range(5))
+        X, Y = _jet(p1[:, 0], p2[:, 0], p3[:, 0]), _jet(p1[:, 1], p2[:, 1], p3[:, 1])
+        X2, Y2 = _jet(p2[:, 0], p3[:, 0], p4[:, 0]), _jet(p2[:, 1], p3[:, 1], p4[:, 1])
+        v2 = _jadd(_jmul(X, X), _jmul(Y, Y))                         # |p'|^2
+        v1 = _jsqrt(v2)
+        w1 = _jmul(_jadd(_jmul(X, Y2), _jmul(Y, X2), -1.0), _jinv(v2))   # dphi_1 = (p' x p'')/|p'|^2
+        dh = self.leader.d
+        delta = _jatan(_jmul(_jscale(w1, dh), _jinv(v1)))             # hitch angle phi_0 - phi_1
+        v0 = _jsqrt(_jadd(v2, _jscale(_jmul(w1, w1), dh * dh)))
+        f1 = F[0]
+        phi1 = f1 + ((np.arctan2(p1[:, 1], p1[:, 0]) - f1 + math.pi) % (2.0 * math.pi) - math.pi)
+        return np.column_stack([p0, phi1, phi1 + delta[0], v0[0], w1[0] + delta[1], w1[0], v0[1],
+                                w1[1] + delta[2]])
+
+    def _leader_planar_offset(self, i, tt, tp, r0, leader_off=None) -> np.ndarray:
+        """(follower layout) the motion of leader i's reference trailer point minus team 1's, the
+        base of its followers' (30): d_{0,i} with its rates where (29) holds; where the reference is
+        the consistent one (N54), the trailer-point motion of r_{0,i} itself (J_t (7)), heading and
+        rates included, so that followers keep their places in their own leader's frame."""
+        o, do, ddo = self._world(self.leader_offsets[i - 1], tt, tp)
+        off = follower_layout_offset(o, do, ddo)
+        lo = self._leader_offset(i, tt, tp, r0) if leader_off is None else leader_off
+        rows = np.any(lo[:, 2:] != 0.0, axis=1)
+        if np.any(rows):
+            own = trailer_planar_from_leader(r0[rows] + lo[rows], self.leader.d) - tp[rows]
+            own[:, 2] = (own[:, 2] + math.pi) % (2.0 * math.pi) - math.pi
+            off[rows] = own
+        return off
+
+    def _follower_offset(self, i, j, tt, tp, r0, detour=True, base=None) -> np.ndarray:
+        off = self._leader_planar_offset(i, tt, tp, r0) if base is None else base.copy()
+        tpi = tp + off                                   # leader i's reference trailer point
+        off += follower_layout_offset(*self._world(self.follower_offsets[i - 1][j - 1], tt, tpi))
         if detour and not self.detours[i - 1][j - 1].is_zero:
             off += self.detours[i - 1][j - 1].follower_offset(tt)
         return off
 
     def _nominal_follower(self, i, j, t):
-        _, tt, _, tp = self._base(t)
-        return tp + self._follower_offset(i, j, tt, tp, detour=False)
+        _, tt, r0, tp = self._base(t)
+        return tp + self._follower_offset(i, j, tt, tp, r0, detour=False)
 
     def leader_input(self, i, t) -> np.ndarray:
-        """(29): r_{0,i}(t) = r_{0,1}(t) + d_{0,i}(t) (positions only), leader layout."""
+        """(29): r_{0,i}(t) = r_{0,1}(t) + d_{0,i}(t), leader layout; where d_{0,i} moves, the
+        kinematically consistent motion of P1 + d_{0,i} (N54, _leader_offset)."""
         i = self._team(i)
         scalar, tt, r0, tp = self._base(t)
-        return _out(scalar, r0 + self._leader_offset(i, tt, tp))
+        return _out(scalar, r0 + self._leader_offset(i, tt, tp, r0))
 
     def follower_input(self, i, j, t) -> np.ndarray:
-        """(30): r_{j,i}(t) = trailer point of r_{0,i}(t) + d_{j,i}(t) (+ detour), follower layout."""
+        """(30): r_{j,i}(t) = trailer point of r_{0,i}(t) + d_{j,i}(t) (+ detour), follower layout;
+        a leader-frame d_{j,i} turns with leader i's reference heading (team 1's where (29) holds)."""
         i, j = self._follower(i, j)
-        scalar, tt, _, tp = self._base(t)
-        return _out(scalar, tp + self._follower_offset(i, j, tt, tp))
+        scalar, tt, r0, tp = self._base(t)
+        return _out(scalar, tp + self._follower_offset(i, j, tt, tp, r0))
 
     def trailer_planar(self, t) -> np.ndarray:
         """Trailer-point motion of r_{0,1}(t) (follower layout), the base of every follower's input."""
@@ -175,10 +294,45 @@ class FormationPlan:
     def offsets(self, t) -> dict:
         """agent id -> 9-vector offset in the agent's layout, relative to r_{0,1}(t) for leaders and
         to trailer_planar(t) for followers (d_{0,i} + d_{j,i} + detour)."""
-        scalar, tt, _, tp = self._base(t)
+        scalar, tt, r0, tp = self._base(t)
         out = {}
         for i in range(1, self.n_teams + 1):
-            out[f"team{i}/leader"] = _out(scalar, self._leader_offset(i, tt, tp))
+            lo = self._leader_offset(i, tt, tp, r0)
+            out[f"team{i}/leader"] = _out(scalar, lo)
+            base = self._leader_planar_offset(i, tt, tp, r0, lo) if self.follower_offsets[i - 1] else None
             for j in range(1, len(self.follower_offsets[i - 1]) + 1):
-                out[f"team{i}/follower{j}"] = _out(scalar, self._follower_offset(i, j, tt, tp))
+                out[f"team{i}/follower{j}"] = _out(scalar, self._follower_offset(i, j, tt, tp, r0, base=base))
         return out
+
+
+# ---- truncated Taylor arithmetic: a jet (f, f', f'') of arrays, for the consistent reference (N54)
+def _jet(a, b, c):
+    return (np.asarray(a, float), np.asarray(b, float), np.asarray(c, float))
+
+
+def _jadd(u, v, sv=1.0):
+    return (u[0] + sv * v[0], u[1] + sv * v[1], u[2] + sv * v[2])
+
+
+def _jscale(u, k):
+    return (k * u[0], k * u[1], k * u[2])
+
+
+def _jmul(u, v):
+    return (u[0] * v[0], u[1] * v[0] + u[0] * v[1], u[2] * v[0] + 2.0 * u[1] * v[1] + u[0] * v[2])
+
+
+def _jinv(v):
+    r = 1.0 / v[0]
+    return (r, -v[1] * r * r, (2.0 * v[1] * v[1] - v[0] * v[2]) * r * r * r)
+
+
+def _jsqrt(v):
+    s = np.sqrt(v[0])
+    s1 = v[1] / (2.0 * s)
+    return (s, s1, (v[2] - 2.0 * s1 * s1) / (2.0 * s))
+
+
+def _jatan(u):
+    g = 1.0 / (1.0 + u[0] * u[0])
+    return (np.arctan(u[0]), u[1] * g, u[2] * g - 2.0 * u[0] * u[1] * u[1] * g * g)

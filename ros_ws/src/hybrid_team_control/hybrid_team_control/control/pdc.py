@@ -49,7 +49,7 @@ class PDCLaw:
             self.indices, self.minus = self.indices.astype(int), self.minus.astype(int)
             if self.minus.shape != self.indices.shape:
                 raise ArtifactError(f"{where}: sched_minus and sched_indices differ in length")
-            self.tp = TPModel.from_arrays({k[3:]: v for k, v in a.items() if k.startswith("tp_")})
+            self.tp = TPModel.from_artifact(a)
         except ArtifactError:
             raise
         except (KeyError, ValueError, TypeError, IndexError) as exc:

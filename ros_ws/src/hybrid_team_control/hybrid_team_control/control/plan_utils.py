@@ -61,6 +61,39 @@ def smoothstep(tau):
             60.0 * x * (1.0 - x) * (1.0 - 2.0 * x))
 
 
+PLATEAU_RAMP = 0.3            # fraction of a C4 transition spent speeding up (and slowing down)
+
+
+def plateau_step(tau, a: float = PLATEAU_RAMP):
+    """C4 transition S(tau) on [0, 1] (clamped) and its derivatives 1..4 (NOTES N54): the rate
+    S' rises along a septic smoothstep over [0, a], stays at 1/(1 - a) and falls symmetrically
+    over [1 - a, 1]. S' is C3, so S is C4, every derivative 1..4 zero at both ends. Peak rate
+    1/(1 - a) = 1.43 for a = 0.3 (the quintic smoothstep's is 1.875)."""
+    x = np.clip(np.asarray(tau, dtype=np.float64), 0.0, 1.0)
+    c = 1.0 / (1.0 - a)
+
+    def rise(y):                 # the rising ramp in its own time y = s / a, y in [0, 1]
+        y2, y3 = y * y, y * y * y
+        return (a * c * y ** 5 * (7.0 - 14.0 * y + 10.0 * y2 - 2.5 * y3),
+                c * y ** 4 * (35.0 - 84.0 * y + 70.0 * y2 - 20.0 * y3),
+                c / a * 140.0 * y3 * (1.0 - y) ** 3,
+                c / a ** 2 * 420.0 * y2 * (1.0 - y) ** 2 * (1.0 - 2.0 * y),
+                c / a ** 3 * 840.0 * y * (1.0 - y) * (1.0 - 5.0 * y + 5.0 * y2))
+    lo, hi = x < a, x > 1.0 - a
+    out = [(x - 0.5 * a) * c, np.full_like(x, c), np.zeros_like(x), np.zeros_like(x), np.zeros_like(x)]
+    if np.any(lo):
+        r = rise(x[lo] / a)
+        for k in range(5):
+            out[k][lo] = r[k]
+    if np.any(hi):
+        r = rise((1.0 - x[hi]) / a)
+        out[0][hi] = 1.0 - r[0]
+        for k in range(1, 5):
+            out[k][hi] = -r[k] if k % 2 == 0 else r[k]
+    inside = (x > 0.0) & (x < 1.0)
+    return (out[0],) + tuple(np.where(inside, o, 0.0) for o in out[1:])
+
+
 def _scalar_or_rows(t):
     t = np.asarray(t, dtype=np.float64)
     if t.ndim > 1:

@@ -19,8 +19,11 @@ Decisions (the paper leaves them open):
 * Mission time: the tractor stops smoothly at the end of the path or at `duration`, whichever
   comes first (t_end).  Before 0 and after t_end the pose is held with zero velocity (exactly
   consistent: speed and its first two derivatives vanish at both ends).
-* (29) adds d_{0,i} to the leader layout's positions only ([dx, dy, 0, ...]), as the paper does;
-  headings, speed and rates are team 1's.
+* (29) adds d_{0,i} to the leader layout's positions only ([dx, dy, 0, ...]), as the paper does,
+  while d_{0,i} is constant in the world frame.  Where it moves, leader i's reference is the
+  tractor-trailer motion of the shifted trailer point P1 + d_{0,i} (headings, speed and rates from
+  J_t (7); leader offsets change along a C4 profile; a change that would reverse it is refused;
+  design/NOTES.md N54).
 * (30) r_{j,i} = r_{0,i} + d_{j,i} mixes the two layouts; we read r_{0,i} for a follower as the
   planar motion of leader i's trailer point P1 with heading phi_1 (follower layout, velocity and
   acceleration included, leader offset d_{0,i} with its derivatives).  P1 is where the leader's

@@ -221,6 +221,11 @@ class TPModel:
         return d
 
     @classmethod
+    def from_artifact(cls, artifact, prefix: str = "tp_"):
+        """The TP model stored in a gain artifact's ``tp_*`` arrays (dict or ``np.load`` npz)."""
+        return cls.from_arrays({k[len(prefix):]: artifact[k] for k in artifact.keys() if k.startswith(prefix)})
+
+    @classmethod
     def from_arrays(cls, d):
         """Inverse of :meth:`to_arrays` (accepts a dict or an ``np.load`` npz file)."""
         try:

@@ -152,7 +152,7 @@ def _region_families(d: _Data, idx) -> list:
     return out
 
 
-def _upper_bound_family(d: _Data, m_int: float) -> list:
+def _upper_bound_family(d: _Data) -> list:
     """W <= w_max I (N51): one block -(W - w_max I + m I) >= 0, i.e. U = I/2, V = I, const = -w_max I."""
     w_max = getattr(d, "w_max", None)
     if w_max is None:
@@ -178,7 +178,7 @@ class _StructuredSDP:
         self.n = n
         self.Ls = len(self.idx)
         self.families = ([_main_family(d, self.idx, m_int)] + _region_families(d, self.idx)
-                         + _upper_bound_family(d, m_int))
+                         + _upper_bound_family(d))
         self.N = self.families[0].N
         self.h2 = d.kind == "h2"
         iu = np.triu_indices(n)

@@ -31,7 +31,7 @@ from . import lmi, tp_model
 from .design_config import AgentConfig, DesignConfig, load_design
 from .lmi_regions import PoleRegion, region_max_eig
 from .lpv import AgentLPV, SchedulingBox, coupling_bound, estimate_model_error
-from .sampled_loop import off_vertex_blocks, sampled_region_check, tp_model_check
+from .sampled_loop import sampled_region_check, tp_model_check
 
 SAMPLED_POINTS = 1000   # random region points of the sampled-loop check (N49)
 
@@ -183,7 +183,14 @@ def _sampled_stage(agent: AgentDesign, kind: str, res, data: _LMIData, tps: _TPS
         return None
     t0 = time.perf_counter()
     K = _expand_gains(res.K, data.keep, data.n_full)
-    chk = sampled_region_check(agent, tps.tp, K, res.W, data.keep, reg.sample_time, rng, n_points=SAMPLED_POINTS)
+    Rt = agent.R + data.deps ** 2 * np.eye(agent.R.shape[0])
+    Y0 = res.Y[0]                       # Y_k = Y* at every vertex (N18); the PDC sum is the same Y
+    if kind == "hinf":
+        fn = lambda A: lmi.hinf_lmi_blocks(res.W, Y0, A, data.D_c, data.Am_c, data.g, data.Qt, Rt, data.dF, data.rho, data.E)
+    else:
+        fn = lambda A: lmi.h2_lmi_blocks(res.W, Y0, A, data.g, data.Qt, Rt, data.dF, data.E)
+    chk = sampled_region_check(agent, tps.tp, K, res.W, data.keep, reg.sample_time, rng, n_points=SAMPLED_POINTS,
+                               block_fn=fn)
     z_max = math.exp(-reg.min_decay * reg.sample_time)
     n_decay = int(np.sum(chk["spectral_radius"] < z_max))
     n_lyap = int(np.sum(chk["P_norm"] < 1.0))
@@ -198,17 +205,10 @@ def _sampled_stage(agent: AgentDesign, kind: str, res, data: _LMIData, tps: _TPS
             f"{chk['n']} region points (spectral radius up to {chk['max_spectral_radius']:.6f}): choose a smaller "
             f"disk or region (pole_region, N49)", block="sampled loop", kind=kind)
     chk.update(decay_image=z_max, inside_decay=n_decay, inside_lyapunov=n_lyap)
-    Rt = agent.R + data.deps ** 2 * np.eye(agent.R.shape[0])
-    Y0 = res.Y[0]                       # Y_k = Y* at every vertex (N18); the PDC sum is the same Y
-    if kind == "hinf":
-        fn = lambda A: lmi.hinf_lmi_blocks(res.W, Y0, A, data.D_c, data.Am_c, data.g, data.Qt, Rt, data.dF, data.rho, data.E)
-    else:
-        fn = lambda A: lmi.h2_lmi_blocks(res.W, Y0, A, data.g, data.Qt, Rt, data.dF, data.E)
-    off = off_vertex_blocks(chk.pop("A_list"), fn)
+    off = chk["off_vertex"]
     progress(f"{agent.kind}: {kind} {'(76)' if kind == 'hinf' else '(78)'} block with the stored W, Y at the "
              f"Jacobians of the same region points: negative at {off['negative']}/{off['n']} (max eigenvalue "
              f"{off['max_eig']:+.3e})")
-    chk.update(off_vertex=off)
     return chk
 
 
@@ -472,7 +472,7 @@ def _verify_region(a, keep: np.ndarray, path) -> dict:
     if eig is not None:
         out["ok"] = bool(np.max(eig) < 0)
     if reg.sample_time is not None:
-        tp = tp_model.TPModel.from_arrays({k[3:]: v for k, v in a.items() if k.startswith("tp_")})
+        tp = tp_model.TPModel.from_artifact(a)
         chk = tp_model_check(tp, a["K"], A, g, W, keep, reg.sample_time, np.random.default_rng(0))
         out["sampled"] = {k: chk[k] for k in ("n", "sample_time", "max_spectral_radius", "max_P_norm")}
         out["sampled"]["decay_image"] = z_max = math.exp(-reg.min_decay * reg.sample_time)

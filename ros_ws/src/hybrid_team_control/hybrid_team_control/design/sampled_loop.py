@@ -26,9 +26,10 @@ def pdc_gain_at(tp, box, K: np.ndarray, e: np.ndarray) -> np.ndarray:
 
 
 def sampled_region_check(agent, tp, K_full: np.ndarray, W: np.ndarray, keep: np.ndarray, h: float, rng,
-                         n_points: int = 1000, points=None) -> dict:
+                         n_points: int = 1000, points=None, block_fn=None) -> dict:
     """The zero-order-hold PDC loops at `n_points` random region points (or the given `points`),
-    on the LMI state `keep` (excluded coordinates are parameters, N21)."""
+    on the LMI state `keep` (excluded coordinates are parameters, N21); with `block_fn` (A -> the
+    (76)/(78) block) also that block at the same points' Jacobians (`off_vertex`, N51)."""
     pts = region_points(agent.region, rng, n_points) if points is None else list(points)
     ix = np.ix_(keep, keep)
     g = agent.error_system.input_matrix()[keep]
@@ -37,7 +38,8 @@ def sampled_region_check(agent, tp, K_full: np.ndarray, W: np.ndarray, keep: np.
     K_list = [pdc_gain_at(tp, agent.box, K_full, e)[:, keep] for e in pts]
     out = sampled_loop_check(A_list, K_list, g, W, h)
     out["sample_time"] = float(h)
-    out["A_list"] = A_list
+    if block_fn is not None:
+        out["off_vertex"] = off_vertex_blocks(A_list, block_fn)
     return out
 
 
