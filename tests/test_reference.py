@@ -252,14 +252,8 @@ def test_formation_sums(plan):
     d12 = OffsetSchedule([(0, [-0.6, 0.3]), (15, [-0.3, 0.6])], transition_time=4.0, frame="leader")
     want = tp + follower_layout_offset(*d02.evaluate(t)) + follower_layout_offset(
         *d12.world(t, tp[:, 2], tp[:, 5], tp[:, 8]))
-    assert np.allclose(plan.follower_input(2, 1, t)[still], want[still], atol=1e-12)
-    # everywhere, also while d_{0,2} moves: the leader-frame d_{1,2} is in leader 2's reference frame
-    r2, f21 = plan.leader_input(2, t), plan.follower_input(2, 1, t)
-    d = d12.evaluate(t)[0]
-    c, s_ = np.cos(r2[:, 2]), np.sin(r2[:, 2])
-    assert np.allclose(f21[:, :2] - r2[:, :2], np.column_stack([c * d[:, 0] - s_ * d[:, 1], s_ * d[:, 0] + c * d[:, 1]]),
-                       atol=1e-12)
-    assert np.allclose(f21[:, 2], r2[:, 2], atol=1e-12)          # and walks with leader 2's trailer heading
+    # everywhere, also while d_{0,2} moves: followers keep team 1's frame (N54)
+    assert np.allclose(plan.follower_input(2, 1, t), want, atol=1e-12)
     # the follower's reference is itself consistent (position' = velocity, velocity' = acceleration)
     ts = RNG.uniform(1.0, plan.leader.t_end - 1.0, 40)
     r, fd = plan.follower_input(2, 1, ts), cdiff(lambda x: plan.follower_input(2, 1, x), ts)

@@ -9,7 +9,7 @@ import numpy as np
 
 from ..models.validation import positive_scalar
 from .detours import Detour, Obstacle, plan_detour
-from .layouts import follower_layout_offset, leader_layout_offset, trailer_planar_from_leader
+from .layouts import follower_layout_offset, leader_layout_offset
 from .leader_trajectory import LeaderTrajectory, _parse_leader_path
 from .offsets import OffsetSchedule
 from .plan_utils import _check_keys, _list, _out, _scalar_or_rows, smoothstep
@@ -241,32 +241,19 @@ class FormationPlan:
         return np.column_stack([p0, phi1, phi1 + delta[0], v0[0], w1[0] + delta[1], w1[0], v0[1],
                                 w1[1] + delta[2]])
 
-    def _leader_planar_offset(self, i, tt, tp, r0, leader_off=None) -> np.ndarray:
-        """(follower layout) the motion of leader i's reference trailer point minus team 1's, the
-        base of its followers' (30): d_{0,i} with its rates where (29) holds; where the reference is
-        the consistent one (N54), the trailer-point motion of r_{0,i} itself (J_t (7)), heading and
-        rates included, so that followers keep their places in their own leader's frame."""
-        o, do, ddo = self._world(self.leader_offsets[i - 1], tt, tp)
-        off = follower_layout_offset(o, do, ddo)
-        lo = self._leader_offset(i, tt, tp, r0) if leader_off is None else leader_off
-        rows = np.any(lo[:, 2:] != 0.0, axis=1)
-        if np.any(rows):
-            own = trailer_planar_from_leader(r0[rows] + lo[rows], self.leader.d) - tp[rows]
-            own[:, 2] = (own[:, 2] + math.pi) % (2.0 * math.pi) - math.pi
-            off[rows] = own
-        return off
-
-    def _follower_offset(self, i, j, tt, tp, r0, detour=True, base=None) -> np.ndarray:
-        off = self._leader_planar_offset(i, tt, tp, r0) if base is None else base.copy()
-        tpi = tp + off                                   # leader i's reference trailer point
-        off += follower_layout_offset(*self._world(self.follower_offsets[i - 1][j - 1], tt, tpi))
+    def _follower_offset(self, i, j, tt, tp, detour=True) -> np.ndarray:
+        """d_{0,i} (with its rates) + d_{j,i} (+ detour) on team 1's trailer-point motion: a
+        follower's formation frame is team 1's also while its leader's consistent reference turns
+        away from it during a change (N54: followers in their own leader's frame were tried)."""
+        off = follower_layout_offset(*self._world(self.leader_offsets[i - 1], tt, tp))
+        off += follower_layout_offset(*self._world(self.follower_offsets[i - 1][j - 1], tt, tp))
         if detour and not self.detours[i - 1][j - 1].is_zero:
             off += self.detours[i - 1][j - 1].follower_offset(tt)
         return off
 
     def _nominal_follower(self, i, j, t):
-        _, tt, r0, tp = self._base(t)
-        return tp + self._follower_offset(i, j, tt, tp, r0, detour=False)
+        _, tt, _, tp = self._base(t)
+        return tp + self._follower_offset(i, j, tt, tp, detour=False)
 
     def leader_input(self, i, t) -> np.ndarray:
         """(29): r_{0,i}(t) = r_{0,1}(t) + d_{0,i}(t), leader layout; where d_{0,i} moves, the
@@ -276,11 +263,11 @@ class FormationPlan:
         return _out(scalar, r0 + self._leader_offset(i, tt, tp, r0))
 
     def follower_input(self, i, j, t) -> np.ndarray:
-        """(30): r_{j,i}(t) = trailer point of r_{0,i}(t) + d_{j,i}(t) (+ detour), follower layout;
-        a leader-frame d_{j,i} turns with leader i's reference heading (team 1's where (29) holds)."""
+        """(30): r_{j,i}(t) = trailer point of r_{0,1}(t) + d_{0,i}(t) + d_{j,i}(t) (+ detour),
+        follower layout; a leader-frame d_{j,i} turns with team 1's trailer heading (N54)."""
         i, j = self._follower(i, j)
-        scalar, tt, r0, tp = self._base(t)
-        return _out(scalar, tp + self._follower_offset(i, j, tt, tp, r0))
+        scalar, tt, _, tp = self._base(t)
+        return _out(scalar, tp + self._follower_offset(i, j, tt, tp))
 
     def trailer_planar(self, t) -> np.ndarray:
         """Trailer-point motion of r_{0,1}(t) (follower layout), the base of every follower's input."""
@@ -297,11 +284,9 @@ class FormationPlan:
         scalar, tt, r0, tp = self._base(t)
         out = {}
         for i in range(1, self.n_teams + 1):
-            lo = self._leader_offset(i, tt, tp, r0)
-            out[f"team{i}/leader"] = _out(scalar, lo)
-            base = self._leader_planar_offset(i, tt, tp, r0, lo) if self.follower_offsets[i - 1] else None
+            out[f"team{i}/leader"] = _out(scalar, self._leader_offset(i, tt, tp, r0))
             for j in range(1, len(self.follower_offsets[i - 1]) + 1):
-                out[f"team{i}/follower{j}"] = _out(scalar, self._follower_offset(i, j, tt, tp, r0, base=base))
+                out[f"team{i}/follower{j}"] = _out(scalar, self._follower_offset(i, j, tt, tp))
         return out
 
 

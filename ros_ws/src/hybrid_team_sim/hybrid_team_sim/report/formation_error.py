@@ -10,6 +10,8 @@ heading φ₁ of r_{0,1}: `OffsetSchedule.world`), o_{j,i} the follower's pre-pl
 P1 = X_0[0:2] (trailer point) and φ₁ = X_0[2] (trailer heading) of the anchor's AgentState:
     ε_{0,i}(t) = P1_{0,i}(t) − (P1_{0,1}(t) + d^w_{0,i}(t; φ₁_{0,1}(t)))                 (29), i ≥ 2
     ε_{j,i}(t) = X_R,{j,i}(t)[x, y] − (P1_{0,i}(t) + d^w_{j,i}(t; φ₁_{0,i}(t)) + o_{j,i}(t))   (30)
+(while leader i's reference heading leaves team 1's during a leader-offset change, N54, a
+follower's leader-frame offset turns by φ₁_{0,i} − φ₁[r_{0,i}] + φ₁[r_{0,1}]: its plan's frame).
 X_R = X_j[12:14] the biped's planar position. The detour o_{j,i} is included: it is part of the
 follower's planned place relative to its leader (a planned detour is not a formation error).
 Team 1's leader is the formation's reference (d_{0,1} = 0): it has no such error.
@@ -137,6 +139,11 @@ def formation_series(run, agent, plan=None, why=None) -> dict:
     out = {"available": True, "t": t, "anchor": anchor, "equation": "(29)" if agent.role == "leader" else "(30)"}
     if plan is not None:
         off, frame, detour = _planned_offset(plan, agent, t, phi)
+        if frame and agent.role == "follower":
+            # the plan turns a follower's leader-frame offset with team 1's trailer heading, which its
+            # own leader's reference leaves while a leader offset changes (N54): turn it by the actual
+            # leader's heading relative to that reference
+            phi = phi - plan.leader_input(agent.team, t)[:, 2] + plan.leader_input(1, t)[:, 2]
         out["error"] = formation_error(pos, anc, phi, off, frame, detour)
         out.update(source="scenario formation plan (recorded scenario YAML)",
                    offset_frame="leader" if frame else "world",
