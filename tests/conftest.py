@@ -111,7 +111,8 @@ def module_backend(request):
 # fails. The flakes seen are listed in the session notes, to be understood, not hidden.
 MULTI_PROCESS_MODULES = {"test_closed_loop", "test_faults", "test_team_topics", "test_interop",
                          "test_launcher_signals", "test_replay", "test_install", "test_paper_scenario",
-                         "test_transport", "test_cdr", "test_plant", "test_visualization_run", "test_foxglove_view"}
+                         "test_transport", "test_cdr", "test_plant", "test_visualization_run", "test_foxglove_view",
+                         "test_one_set_per_domain"}
 
 
 # not in `./run test --quick` (which CI does not use: CI runs everything): launched node sets,

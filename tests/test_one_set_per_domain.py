@@ -135,7 +135,9 @@ def test_a_stray_node_of_another_run_is_dropped_and_counted_and_changes_nothing(
     rec = load_run(bag_file)
     want = run_inprocess(load_scenario(scen), int(s["steps"]))
     for aid, a in rec.agents.items():
-        np.testing.assert_array_equal(a.state, want["states"][aid], err_msg=aid)
+        # (a flake seen once in CI on rclpy, 2026-12-22: every state equal up to step 1, ~1e-6 off from
+        # step 2; the controllers' counters are in the message to tell a stale reference from other causes)
+        np.testing.assert_array_equal(a.state, want["states"][aid], err_msg=f"{aid}; controllers: {runs}")
     assert not np.any(np.abs(rec.agents["team1/leader"].torque) >= 500.0)
     assert rec.dropped.get("/team1/leader/command other run", 0) > 100
     assert rec.dropped.get("/team1/follower1/state other run", 0) > 100
