@@ -60,16 +60,15 @@ class FormationPlan:
         d_{0,i} moves, the shifted trailer point P1 + d_{0,i} must keep moving forwards (along
         team 1's phi_1, at >= MIN_LEADER_SPEED) and its hitch angle must stay below pi/2."""
         for i, sched in enumerate(self.leader_offsets[1:], start=2):
-            if sched.is_zero or (sched.frame == "world" and not sched._jumps.size):
+            if sched.is_zero or (sched.frame == "world" and len(sched.times) == 1):
                 continue
             t_hi = max(self.leader.t_end, float(sched.times[-1]) + sched.transition_time)
             tt = np.linspace(0.0, t_hi, int(math.ceil(t_hi / step)) + 1)
-            e = self.leader._eval(tt)
-            tp = np.column_stack([e["P1"], e["phi1"], e["dP1"], e["dphi1"], e["ddP1"], e["ddphi1"]])
+            tp = self._base(tt)[3]
             o, do, ddo = self._world(sched, tt, tp)
             moving = (np.abs(do).sum(axis=1) + np.abs(ddo).sum(axis=1)) > 0.0
-            p1 = e["dP1"] + do
-            e1 = np.column_stack([np.cos(e["phi1"]), np.sin(e["phi1"])])
+            p1 = tp[:, 3:5] + do
+            e1 = np.column_stack([np.cos(tp[:, 2]), np.sin(tp[:, 2])])
             ahead = np.einsum("ij,ij->i", p1, e1)
             # the offset itself moves (not only a leader-frame offset near rest) but P1 + d does not advance
             stuck = moving & (ahead < self.MIN_LEADER_SPEED) & (np.hypot(do[:, 0], do[:, 1]) >= 0.5 * self.MIN_LEADER_SPEED)
